@@ -1,0 +1,41 @@
+"""The `bevmod` app: a table of commands, each in its own module under `commands/`."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import typer
+from rich.markup import escape
+
+from bevmod_cli.commands import info
+from bevmod_cli.ui import err, out
+from bevmod_core import __version__
+from bevmod_core.errors import BevmodError
+
+app = typer.Typer(
+    name="bevmod",
+    help="Moving-object detection in bird's-eye view from one camera (BEV-MODNet, Rashed et al., ITSC 2021).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_show_locals=False,
+)
+app.command("info")(info.info)
+
+
+@app.callback(invoke_without_command=True)
+def _root(
+    version: Annotated[bool, typer.Option("--version", help="Print the version and exit.", is_eager=True)] = False,
+) -> None:
+    if version:
+        out.print(f"bevmod {__version__}")
+        raise typer.Exit()
+
+
+def main() -> None:
+    """Entry point: user errors are one line and exit 1; bugs keep their traceback."""
+    try:
+        app(standalone_mode=True)
+    except BevmodError as exc:
+        err.print(f"[bold red]error:[/] {escape(exc.one_line())}", highlight=False)
+        sys.exit(1)

@@ -1,0 +1,125 @@
+"""`describe(path)`: what a KITTI raw root, a drive, or a bevmod artifact holds, as plain data.
+
+Artifacts are recognised by suffix: ``.mcap`` (labels, predictions), ``.h5``
+(flow cache), ``.pt`` (checkpoints, read with ``weights_only=True``).
+bevmod's own metadata is JSON: an MCAP metadata record's ``json`` value, an
+HDF5 attribute ``provenance``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from bevmod_core.errors import InputError
+from bevmod_core.kitti.drive import DRIVE_DIR, KittiDrive, find_drives
+
+
+def describe(path: Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.exists():
+        raise InputError("does not exist", path)
+    if path.is_dir():
+        if DRIVE_DIR.match(path.name):
+            return {"kitti_drive": str(path), **describe_drive(KittiDrive.from_path(path))}
+        drives = find_drives(path)
+        return {"kitti_root": str(path), "drives": {d.name: describe_drive(d) for d in drives}}
+    suffix = path.suffix.lower()
+    if suffix == ".mcap":
+        return describe_mcap(path)
+    if suffix in (".h5", ".hdf5"):
+        return describe_hdf5(path)
+    if suffix in (".pt", ".pth", ".ckpt"):
+        return describe_checkpoint(path)
+    raise InputError("unknown kind of file (expected a KITTI folder, .mcap, .h5 or .pt)", path)
+
+
+def describe_drive(drive: KittiDrive) -> dict[str, Any]:
+    sensors = drive.sensors()
+    info: dict[str, Any] = {"frames": drive.num_frames, "sensors": sensors}
+    images = drive.image_frames(2)
+    info["image_02_frames"] = len(images)
+    size = drive.image_size(2)
+    if size:
+        info["image_02_size"] = f"{size[0]}x{size[1]}"
+    velodyne = drive.path / "velodyne_points" / "data"
+    info["velodyne_scans"] = len(list(velodyne.glob("*.bin"))) if velodyne.is_dir() else 0
+    if drive.tracklet_path.is_file():
+        counts = Counter(t.object_type for t in drive.tracklets)
+        info["tracklets"] = dict(sorted(counts.items()))
+    else:
+        info["tracklets"] = "none (no tracklet_labels.xml)"
+    calib = drive.calibration
+    info["calibration_image_size"] = "{}x{}".format(*calib.image_size(2))
+    return info
+
+
+def _json_or_text(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except (json.JSONDecodeError, TypeError):
+        return text
+
+
+def describe_mcap(path: Path) -> dict[str, Any]:
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            metadata = {m.name: {k: _json_or_text(v) for k, v in m.metadata.items()} for m in reader.iter_metadata()}
+    except (McapError, ValueError, EOFError) as exc:
+        raise InputError(f"not a readable MCAP file ({exc})", path) from None
+    if summary is None:
+        raise InputError("MCAP file has no summary section (was it written completely?)", path)
+    stats = summary.statistics
+    counts = stats.channel_message_counts if stats else {}
+    channels = {
+        ch.topic: {"schema": summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
+                   "encoding": ch.message_encoding, "messages": counts.get(ch.id, 0)}
+        for ch in summary.channels.values()
+    }
+    info: dict[str, Any] = {"mcap": str(path), "channels": channels}
+    if stats:
+        info["messages"] = stats.message_count
+        info["duration_s"] = round((stats.message_end_time - stats.message_start_time) / 1e9, 3)
+    info["metadata"] = {name: values.get("json", values) for name, values in metadata.items()}
+    return info
+
+
+def describe_hdf5(path: Path) -> dict[str, Any]:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            attrs = {k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in f.attrs.items()}
+            groups = {name: {"datasets": len(g.keys()) if isinstance(g, h5py.Group) else 1, **{
+                k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in g.attrs.items()}}
+                for name, g in f.items()}
+    except OSError as exc:
+        raise InputError(f"not a readable HDF5 file ({exc})", path) from None
+    return {"hdf5": str(path), "attributes": attrs, "groups": groups}
+
+
+def describe_checkpoint(path: Path) -> dict[str, Any]:
+    try:
+        import torch
+    except ImportError:
+        raise InputError("reading a checkpoint needs torch (pip install packages/model)", path) from None
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many kinds for a bad file; all mean "not a checkpoint"
+        raise InputError(f"not a readable checkpoint ({type(exc).__name__})", path) from None
+    if not isinstance(checkpoint, dict):
+        raise InputError("not a bevmod checkpoint (not a dict)", path)
+    info: dict[str, Any] = {"checkpoint": str(path)}
+    for key, value in checkpoint.items():
+        if isinstance(value, dict) and value and all(hasattr(v, "shape") for v in value.values()):
+            info[key] = f"{len(value)} tensors, {sum(v.numel() for v in value.values()):,} values"
+        elif not hasattr(value, "shape"):
+            info[key] = value
+    return info

@@ -1,0 +1,188 @@
+"""A KITTI raw drive: ``<root>/<date>/<date>_drive_<NNNN>_sync/`` with lazy access to its files."""
+
+from __future__ import annotations
+
+import fnmatch
+import re
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from bevmod_core.errors import InputError, KittiFormatError
+from bevmod_core.kitti.calib import Calibration, read_calibration
+from bevmod_core.kitti.oxts import ego_poses, read_oxts, read_timestamps
+from bevmod_core.kitti.tracklets import Tracklet, read_tracklets
+
+DRIVE_DIR = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})_sync$")
+SENSOR_DIRS = ("image_00", "image_01", "image_02", "image_03", "oxts", "velodyne_points")
+
+
+@dataclass(frozen=True)
+class DriveId:
+    date: str
+    number: str
+
+    @property
+    def name(self) -> str:
+        """The drive's folder name, e.g. ``2011_09_26_drive_0001_sync``."""
+        return f"{self.date}_drive_{self.number}_sync"
+
+    def __str__(self) -> str:
+        return self.name
+
+
+class KittiDrive:
+    """One synchronised KITTI raw drive. Files are read when first asked for."""
+
+    def __init__(self, root: Path, drive: DriveId):
+        self.root = Path(root)
+        self.id = drive
+        self.date_dir = self.root / drive.date
+        self.path = self.date_dir / drive.name
+        if not self.path.is_dir():
+            raise InputError("drive folder does not exist", self.path)
+
+    @classmethod
+    def from_path(cls, path: Path) -> KittiDrive:
+        path = Path(path)
+        match = DRIVE_DIR.match(path.name)
+        if not match:
+            raise InputError("not a KITTI raw drive folder (expected <date>_drive_<NNNN>_sync)", path)
+        return cls(path.parent.parent, DriveId(match.group(1), match.group(2)))
+
+    def __repr__(self) -> str:
+        return f"KittiDrive({self.path})"
+
+    @property
+    def name(self) -> str:
+        return self.id.name
+
+    @cached_property
+    def calibration(self) -> Calibration:
+        return read_calibration(self.date_dir)
+
+    @cached_property
+    def oxts_timestamps_ns(self) -> np.ndarray:
+        return read_timestamps(self.path / "oxts" / "timestamps.txt")
+
+    @cached_property
+    def oxts(self) -> np.ndarray:
+        """(N, 30) OXTS packets; columns named by ``OXTS_FIELDS``."""
+        return read_oxts(self.path / "oxts", count=len(self.oxts_timestamps_ns))
+
+    @property
+    def num_frames(self) -> int:
+        """Frames of the drive, as the OXTS stream counts them (every sensor is synchronised to it)."""
+        return len(self.oxts_timestamps_ns)
+
+    @cached_property
+    def T_world_imu(self) -> np.ndarray:
+        """(N, 4, 4) ego poses, world = the IMU pose at frame 0."""
+        return ego_poses(self.oxts)
+
+    @property
+    def tracklet_path(self) -> Path:
+        return self.path / "tracklet_labels.xml"
+
+    @cached_property
+    def tracklets(self) -> list[Tracklet]:
+        tracklets = read_tracklets(self.tracklet_path)
+        for t in tracklets:
+            if t.last_frame >= self.num_frames:
+                raise KittiFormatError(
+                    f"tracklet {t.track_id} ({t.object_type}) reaches frame {t.last_frame}, "
+                    f"but the drive has {self.num_frames} frames",
+                    self.tracklet_path,
+                )
+        return tracklets
+
+    def sensors(self) -> list[str]:
+        """The sensor folders present, with a timestamps file."""
+        return [s for s in SENSOR_DIRS if (self.path / s / "timestamps.txt").is_file()]
+
+    # --- camera frames ---------------------------------------------------
+
+    def image_path(self, frame: int, camera: int = 2) -> Path:
+        return self.path / f"image_0{camera}" / "data" / f"{frame:010d}.png"
+
+    def image_frames(self, camera: int = 2) -> list[int]:
+        """Indices of the frames whose image file exists."""
+        data = self.path / f"image_0{camera}" / "data"
+        return sorted(int(p.stem) for p in data.glob("*.png") if p.stem.isdigit()) if data.is_dir() else []
+
+    def image_timestamps_ns(self, camera: int = 2) -> np.ndarray:
+        return read_timestamps(self.path / f"image_0{camera}" / "timestamps.txt")
+
+    def image(self, frame: int, camera: int = 2) -> np.ndarray:
+        """The frame as an RGB uint8 array (H, W, 3) (grey (H, W) for cameras 0 and 1)."""
+        path = self.image_path(frame, camera)
+        if not path.is_file():
+            raise InputError(f"frame {frame} of camera {camera} is missing", path)
+        flags = cv2.IMREAD_GRAYSCALE if camera < 2 else cv2.IMREAD_COLOR
+        image = cv2.imread(str(path), flags)
+        if image is None:
+            raise InputError(f"frame {frame} is not a readable image", path)
+        return image if camera < 2 else cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+    def image_bytes(self, frame: int, camera: int = 2) -> bytes:
+        path = self.image_path(frame, camera)
+        if not path.is_file():
+            raise InputError(f"frame {frame} of camera {camera} is missing", path)
+        return path.read_bytes()
+
+    def image_size(self, camera: int = 2) -> tuple[int, int] | None:
+        """(width, height) of the stored images, from the first one; None without images."""
+        frames = self.image_frames(camera)
+        if not frames:
+            return None
+        h, w = self.image(frames[0], camera).shape[:2]
+        return (w, h)
+
+    def frame_timestamps_ns(self) -> np.ndarray:
+        """One timestamp per frame: camera 2's where it has one, else the Velodyne's, else the OXTS'.
+
+        Real drives may ship fewer camera timestamps than frames (the sample has
+        6 of 108); the other frames fall back sensor by sensor.
+        """
+        stamps = self.oxts_timestamps_ns.copy()
+        for sensor in ("velodyne_points", "image_02"):
+            path = self.path / sensor / "timestamps.txt"
+            if path.is_file():
+                s = read_timestamps(path)[: len(stamps)]
+                stamps[: len(s)] = s
+        return stamps
+
+    # --- velodyne ----------------------------------------------------------
+
+    def velodyne_path(self, frame: int) -> Path:
+        return self.path / "velodyne_points" / "data" / f"{frame:010d}.bin"
+
+    def velodyne(self, frame: int) -> np.ndarray:
+        """(N, 4) float32 x, y, z, reflectance in the Velodyne frame."""
+        path = self.velodyne_path(frame)
+        if not path.is_file():
+            raise InputError(f"velodyne scan {frame} is missing", path)
+        raw = np.fromfile(path, dtype=np.float32)
+        if raw.size % 4:
+            raise KittiFormatError(f"velodyne scan has {raw.size} floats, not a multiple of 4", path)
+        return raw.reshape(-1, 4)
+
+
+def find_drives(root: Path, pattern: str = "*") -> list[KittiDrive]:
+    """Every ``<date>/<date>_drive_<NNNN>_sync`` under a KITTI raw root whose name matches ``pattern``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError("KITTI raw root does not exist", root)
+    drives = []
+    for date_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        for path in sorted(date_dir.iterdir()):
+            match = DRIVE_DIR.match(path.name)
+            if match and match.group(1) == date_dir.name and path.is_dir() and fnmatch.fnmatch(path.name, pattern):
+                drives.append(KittiDrive(root, DriveId(match.group(1), match.group(2))))
+    if not drives:
+        what = "no KITTI raw drives" if pattern == "*" else f"no KITTI raw drives match {pattern!r}"
+        raise InputError(f"{what} (expected <root>/<date>/<date>_drive_<NNNN>_sync/)", root)
+    return drives

@@ -1,0 +1,135 @@
+"""KITTI raw OXTS (GPS/IMU) packets, timestamps, and ego poses.
+
+Poses follow the devkit (``convertOxtsToPose.m``; pykitti ``utils.py``): a
+Mercator projection with its scale from the first frame's latitude, rotation
+``Rz(yaw) Ry(pitch) Rx(roll)``; the world frame is the IMU pose at frame 0.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import numpy as np
+
+from bevmod_core.errors import KittiFormatError
+from bevmod_core.geometry import invert, make_transform, rot_x, rot_y, rot_z
+
+EARTH_RADIUS_M = 6378137.0
+
+OXTS_FIELDS: tuple[str, ...] = (
+    "lat", "lon", "alt", "roll", "pitch", "yaw",
+    "vn", "ve", "vf", "vl", "vu",
+    "ax", "ay", "az", "af", "al", "au",
+    "wx", "wy", "wz", "wf", "wl", "wu",
+    "pos_accuracy", "vel_accuracy",
+    "navstat", "numsats", "posmode", "velmode", "orimode",
+)  # fmt: skip
+FIELD_INDEX = {name: i for i, name in enumerate(OXTS_FIELDS)}
+
+
+def read_oxts_packet(path: Path) -> np.ndarray:
+    """One ``oxts/data/NNNNNNNNNN.txt`` file as a float64 vector of the 30 fields."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise KittiFormatError("OXTS packet is missing", path) from None
+    parts = text.split()
+    if len(parts) != len(OXTS_FIELDS):
+        raise KittiFormatError(f"OXTS packet has {len(parts)} fields, expected {len(OXTS_FIELDS)}", path)
+    try:
+        return np.array([float(p) for p in parts], dtype=np.float64)
+    except ValueError:
+        raise KittiFormatError("OXTS packet holds a non-number", path) from None
+
+
+def read_oxts(oxts_dir: Path, count: int | None = None) -> np.ndarray:
+    """All packets of a drive as an (N, 30) array; columns named by ``OXTS_FIELDS``."""
+    data_dir = Path(oxts_dir) / "data"
+    files = sorted(data_dir.glob("*.txt"))
+    if not files:
+        raise KittiFormatError("no OXTS packets found", data_dir)
+    expected = [f"{i:010d}.txt" for i in range(len(files))]
+    if [f.name for f in files] != expected:
+        missing = next(e for e, f in zip(expected + [""], [f.name for f in files] + [""]) if e != f)
+        raise KittiFormatError(f"OXTS packets are not numbered 0..{len(files) - 1} (first gap at {missing})", data_dir)
+    if count is not None and count != len(files):
+        raise KittiFormatError(f"{len(files)} OXTS packets but {count} timestamps", data_dir)
+    return np.stack([read_oxts_packet(f) for f in files])
+
+
+def parse_timestamp_ns(text: str) -> int:
+    """``2011-09-26 13:02:25.964389445`` (UTC) to integer nanoseconds since the epoch."""
+    stamp, _, frac = text.strip().partition(".")
+    seconds = dt.datetime.strptime(stamp, "%Y-%m-%d %H:%M:%S").replace(tzinfo=dt.timezone.utc).timestamp()
+    if frac and not frac.isdigit():
+        raise ValueError(text)
+    return int(seconds) * 1_000_000_000 + int((frac + "000000000")[:9] or 0)
+
+
+def format_timestamp_ns(ns: int) -> str:
+    """Inverse of `parse_timestamp_ns`, in KITTI's nine-digit format."""
+    seconds, frac = divmod(int(ns), 1_000_000_000)
+    stamp = dt.datetime.fromtimestamp(seconds, tz=dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+    return f"{stamp}.{frac:09d}"
+
+
+def read_timestamps(path: Path) -> np.ndarray:
+    """A ``timestamps.txt`` as int64 nanoseconds.
+
+    Some real drives have blank lines: trailing ones are dropped; one inside
+    the file stands for a frame whose time was not logged and is filled by
+    linear interpolation from its neighbours (so frame indices stay aligned).
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise KittiFormatError("timestamps file is missing", path) from None
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise KittiFormatError("timestamps file is empty", path)
+    stamps = np.full(len(lines), -1, dtype=np.int64)
+    for i, line in enumerate(lines):
+        if line.strip():
+            try:
+                stamps[i] = parse_timestamp_ns(line)
+            except ValueError:
+                raise KittiFormatError(f"line {i + 1} is not a timestamp ({line.strip()[:40]!r})", path) from None
+    known = np.flatnonzero(stamps >= 0)
+    if len(known) < len(stamps):
+        if len(known) < 2:
+            raise KittiFormatError("too few timestamps to fill its blank lines", path)
+        gaps = np.flatnonzero(stamps < 0)
+        stamps[gaps] = np.round(np.interp(gaps, known, stamps[known].astype(np.float64))).astype(np.int64)
+    return stamps
+
+
+def mercator_scale(lat0_deg: float) -> float:
+    return float(np.cos(np.deg2rad(lat0_deg)))
+
+
+def T_mercator_imu(packet: np.ndarray, scale: float) -> np.ndarray:
+    """IMU pose in the Mercator frame (x east, y north, z up) for one packet."""
+    lat, lon, alt, roll, pitch, yaw = packet[:6]
+    tx = scale * EARTH_RADIUS_M * np.deg2rad(lon)
+    ty = scale * EARTH_RADIUS_M * np.log(np.tan(np.deg2rad(90.0 + lat) / 2.0))
+    R = rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+    return make_transform(R, [tx, ty, alt])
+
+
+def ego_poses(packets: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) ``T_world_imu`` per frame, world = the IMU pose at frame 0."""
+    scale = mercator_scale(packets[0, FIELD_INDEX["lat"]])
+    poses = np.stack([T_mercator_imu(p, scale) for p in packets])
+    T_world_mercator = invert(poses[0])
+    return np.einsum("ij,njk->nik", T_world_mercator, poses)
+
+
+def latlon_from_mercator(tx: np.ndarray, ty: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse Mercator: (lat, lon) in degrees from projected metres."""
+    lon = np.rad2deg(np.asarray(tx) / (scale * EARTH_RADIUS_M))
+    lat = 2.0 * np.rad2deg(np.arctan(np.exp(np.asarray(ty) / (scale * EARTH_RADIUS_M)))) - 90.0
+    return lat, lon
