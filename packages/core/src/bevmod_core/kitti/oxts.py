@@ -103,7 +103,9 @@ def read_timestamps(path: Path) -> np.ndarray:
         if len(known) < 2:
             raise KittiFormatError("too few timestamps to fill its blank lines", path)
         gaps = np.flatnonzero(stamps < 0)
-        stamps[gaps] = np.round(np.interp(gaps, known, stamps[known].astype(np.float64))).astype(np.int64)
+        base = stamps[known[0]]  # interpolate offsets: float64 cannot hold epoch nanoseconds exactly
+        offsets = np.interp(gaps, known, (stamps[known] - base).astype(np.float64))
+        stamps[gaps] = base + np.round(offsets).astype(np.int64)
     return stamps
 
 

@@ -1,0 +1,3 @@
+from bevmod_cli.main import main
+
+main()

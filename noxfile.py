@@ -1,0 +1,101 @@
+"""bevmod's automation: `nox` runs the default sessions (tests of every package, e2e, lint).
+
+Each package's tests run in an environment with only that package and its
+declared dependencies, so an undeclared import fails. torch is installed first
+as `torch==2.13.0` (a CPU build that lies on the project's machines) wherever a
+package needs it, so that no range pulls a CUDA build.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from functools import cache
+from pathlib import Path
+
+import nox
+
+ROOT = Path(__file__).parent
+TORCH = "torch==2.13.0"
+nox.options.sessions = ["tests", "e2e", "lint"]
+nox.options.default_venv_backend = "venv"
+nox.options.reuse_existing_virtualenvs = False
+
+
+@cache
+def members() -> dict[str, Path]:
+    """Distribution name -> folder, for every workspace member."""
+    found = {}
+    for folder in [*sorted((ROOT / "packages").iterdir()), ROOT / "cli"]:
+        pyproject = folder / "pyproject.toml"
+        if pyproject.is_file():
+            found[tomllib.loads(pyproject.read_text())["project"]["name"]] = folder
+    return found
+
+
+def _requirements(folder: Path) -> list[str]:
+    project = tomllib.loads((folder / "pyproject.toml").read_text())["project"]
+    return [*project.get("dependencies", []), *project.get("optional-dependencies", {}).get("test", [])]
+
+
+def local_closure(folder: Path) -> list[Path]:
+    """The workspace members a package needs, dependencies first, the package last."""
+    order: list[Path] = []
+
+    def visit(f: Path) -> None:
+        for req in _requirements(f):
+            name = req.split(";")[0].split("[")[0].split(">")[0].split("=")[0].split("<")[0].strip()
+            if name in members() and members()[name] not in order:
+                visit(members()[name])
+        if f not in order:
+            order.append(f)
+
+    visit(folder)
+    return order
+
+
+def needs_torch(folder: Path) -> bool:
+    return any(req.startswith("torch") for f in local_closure(folder) for req in _requirements(f))
+
+
+def install(session: nox.Session, folder: Path) -> None:
+    """torch first (the local CPU build), then the package with its test extra and local dependencies."""
+    if needs_torch(folder):
+        session.install(TORCH)
+    closure = [str(f.relative_to(ROOT)) for f in local_closure(folder)]
+    session.install(*closure[:-1], f"./{closure[-1]}[test]")
+
+
+PACKAGES = [f.name for f in members().values()]
+
+
+@nox.session
+@nox.parametrize("package", PACKAGES)
+def tests(session: nox.Session, package: str) -> None:
+    """Run one package's tests in an environment holding only it and its declared dependencies."""
+    folder = next(f for f in members().values() if f.name == package)
+    install(session, folder)
+    session.run("pytest", str((folder / "tests").relative_to(ROOT)), *session.posargs)
+
+
+@nox.session
+def e2e(session: nox.Session) -> None:
+    """Run the `bevmod` command end to end (tests/ at the root) with every package installed."""
+    install(session, members()["bevmod"])
+    session.run("pytest", "tests", *session.posargs)
+
+
+@nox.session
+def lint(session: nox.Session) -> None:
+    """ruff: lint and formatting."""
+    session.install("ruff>=0.6")
+    session.run("ruff", "check", ".")
+    session.run("ruff", "format", "--check", ".")
+
+
+@nox.session(default=False)
+def typecheck(session: nox.Session) -> None:
+    """mypy over every package's sources."""
+    install(session, members()["bevmod"])
+    session.install("mypy>=1.10")
+    sources = [str((f / "src").relative_to(ROOT)) for f in members().values()]
+    session.run("mypy", *sources, *session.posargs)
