@@ -8,11 +8,11 @@ package needs it, so that no range pulls a CUDA build.
 
 from __future__ import annotations
 
-import tomllib
 from functools import cache
 from pathlib import Path
 
 import nox
+import tomllib
 
 ROOT = Path(__file__).parent
 TORCH = "torch==2.13.0"

@@ -43,7 +43,9 @@ def test_rigid_transforms():
     T = make_transform(rot_z(0.3) @ rot_y(-0.2) @ rot_x(0.1), [1, 2, 3])
     np.testing.assert_allclose(invert(T) @ T, np.eye(4), atol=1e-12)
     p = np.array([[1.0, 0, 0]])
-    np.testing.assert_allclose(transform_points(make_transform(rot_z(np.pi / 2), [0, 0, 0]), p), [[0, 1, 0]], atol=1e-12)
+    np.testing.assert_allclose(
+        transform_points(make_transform(rot_z(np.pi / 2), [0, 0, 0]), p), [[0, 1, 0]], atol=1e-12
+    )
 
 
 def test_projection_and_box():

@@ -42,64 +42,127 @@ CASES: dict[str, tuple[Callable[[Path], None], str, str]] = {
     # name: (break the copy, what to read, what the message must say)
     "missing calibration key": (
         lambda d: _edit(d / "calib_cam_to_cam.txt", _drop_line("P_rect_02")),
-        "calibration", "'P_rect_02' is missing"),
+        "calibration",
+        "'P_rect_02' is missing",
+    ),
     "calibration key with too few values": (
         lambda d: _edit(d / "calib_velo_to_cam.txt", lambda t: t.replace("T: -4.069766e-03 ", "T: ")),
-        "calibration", "'T' has 2 values, expected 3"),
+        "calibration",
+        "'T' has 2 values, expected 3",
+    ),
     "calibration file missing": (
-        lambda d: (d / "calib_imu_to_velo.txt").unlink(), "calibration", "calibration file is missing"),
+        lambda d: (d / "calib_imu_to_velo.txt").unlink(),
+        "calibration",
+        "calibration file is missing",
+    ),
     "empty calibration file": (
-        lambda d: (d / "calib_cam_to_cam.txt").write_text(""), "calibration", "calibration file is empty"),
+        lambda d: (d / "calib_cam_to_cam.txt").write_text(""),
+        "calibration",
+        "calibration file is empty",
+    ),
     "calibration value not a number": (
         lambda d: _edit(d / "calib_imu_to_velo.txt", lambda t: t.replace("9.999976e-01", "nine")),
-        "calibration", "non-number"),
+        "calibration",
+        "non-number",
+    ),
     "truncated OXTS line": (
         lambda d: _edit(d / DRIVE / "oxts/data/0000000007.txt", lambda t: t[: len(t) // 2]),
-        "oxts", "OXTS packet has"),
+        "oxts",
+        "OXTS packet has",
+    ),
     "OXTS with a field too many": (
         lambda d: _edit(d / DRIVE / "oxts/data/0000000003.txt", lambda t: t.strip() + " 7\n"),
-        "oxts", "31 fields, expected 30"),
+        "oxts",
+        "31 fields, expected 30",
+    ),
     "empty OXTS packet": (
-        lambda d: (d / DRIVE / "oxts/data/0000000050.txt").write_text(""), "oxts", "0 fields, expected 30"),
+        lambda d: (d / DRIVE / "oxts/data/0000000050.txt").write_text(""),
+        "oxts",
+        "0 fields, expected 30",
+    ),
     "missing OXTS packet": (
-        lambda d: (d / DRIVE / "oxts/data/0000000040.txt").unlink(), "oxts", "first gap at 0000000040.txt"),
+        lambda d: (d / DRIVE / "oxts/data/0000000040.txt").unlink(),
+        "oxts",
+        "first gap at 0000000040.txt",
+    ),
     "OXTS count differs from timestamps": (
         lambda d: _edit(d / DRIVE / "oxts/timestamps.txt", lambda t: "\n".join(t.splitlines()[:-3])),
-        "oxts", "108 OXTS packets but 105 timestamps"),
+        "oxts",
+        "108 OXTS packets but 105 timestamps",
+    ),
     "garbage timestamp": (
-        lambda d: _edit(d / DRIVE / "oxts/timestamps.txt", lambda t: t.replace("2011-09-26 13:02:26.074347616", "yesterday")),
-        "oxts", "line 2 is not a timestamp"),
+        lambda d: _edit(
+            d / DRIVE / "oxts/timestamps.txt", lambda t: t.replace("2011-09-26 13:02:26.074347616", "yesterday")
+        ),
+        "oxts",
+        "line 2 is not a timestamp",
+    ),
     "empty timestamps file": (
-        lambda d: (d / DRIVE / "oxts/timestamps.txt").write_text("\n\n"), "oxts", "timestamps file is empty"),
+        lambda d: (d / DRIVE / "oxts/timestamps.txt").write_text("\n\n"),
+        "oxts",
+        "timestamps file is empty",
+    ),
     "malformed XML": (
         lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("</objectType>", "</objecType>", 1)),
-        "tracklets", "malformed"),
+        "tracklets",
+        "malformed",
+    ),
     "truncated XML": (
         lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t[: len(t) // 3]),
-        "tracklets", "malformed"),
-    "empty tracklet file": (
-        lambda d: (d / DRIVE / "tracklet_labels.xml").write_text(""), "tracklets", "malformed"),
+        "tracklets",
+        "malformed",
+    ),
+    "empty tracklet file": (lambda d: (d / DRIVE / "tracklet_labels.xml").write_text(""), "tracklets", "malformed"),
     "unknown object type": (
         lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace(">Tram<", ">Bus<")),
-        "tracklets", "unknown objectType 'Bus'"),
+        "tracklets",
+        "unknown objectType 'Bus'",
+    ),
     "pose count disagrees": (
-        lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<count>14</count>", "<count>15</count>", 1)),
-        "tracklets", "says 15 items, found 14"),
+        lambda d: _edit(
+            d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<count>14</count>", "<count>15</count>", 1)
+        ),
+        "tracklets",
+        "says 15 items, found 14",
+    ),
     "pose value not a number": (
-        lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<tx>25.212516037456261</tx>", "<tx>x</tx>")),
-        "tracklets", "<tx> is not a number"),
+        lambda d: _edit(
+            d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<tx>25.212516037456261</tx>", "<tx>x</tx>")
+        ),
+        "tracklets",
+        "<tx> is not a number",
+    ),
     "unknown truncation value": (
-        lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<truncation>0</truncation>", "<truncation>5</truncation>", 1)),
-        "tracklets", "<truncation> has unknown value 5"),
+        lambda d: _edit(
+            d / DRIVE / "tracklet_labels.xml",
+            lambda t: t.replace("<truncation>0</truncation>", "<truncation>5</truncation>", 1),
+        ),
+        "tracklets",
+        "<truncation> has unknown value 5",
+    ),
     "tracklet beyond the drive": (
-        lambda d: _edit(d / DRIVE / "tracklet_labels.xml", lambda t: t.replace("<first_frame>0</first_frame>", "<first_frame>100</first_frame>", 1)),
-        "tracklets", "reaches frame 113, but the drive has 108 frames"),
+        lambda d: _edit(
+            d / DRIVE / "tracklet_labels.xml",
+            lambda t: t.replace("<first_frame>0</first_frame>", "<first_frame>100</first_frame>", 1),
+        ),
+        "tracklets",
+        "reaches frame 113, but the drive has 108 frames",
+    ),
     "missing tracklet file": (
-        lambda d: (d / DRIVE / "tracklet_labels.xml").unlink(), "tracklets", "tracklet file is missing"),
+        lambda d: (d / DRIVE / "tracklet_labels.xml").unlink(),
+        "tracklets",
+        "tracklet file is missing",
+    ),
     "missing frame": (
-        lambda d: (d / DRIVE / "image_02/data/0000000004.png").unlink(), "image", "frame 4 of camera 2 is missing"),
+        lambda d: (d / DRIVE / "image_02/data/0000000004.png").unlink(),
+        "image",
+        "frame 4 of camera 2 is missing",
+    ),
     "unreadable frame": (
-        lambda d: (d / DRIVE / "image_02/data/0000000004.png").write_bytes(b"not a png"), "image", "not a readable image"),
+        lambda d: (d / DRIVE / "image_02/data/0000000004.png").write_bytes(b"not a png"),
+        "image",
+        "not a readable image",
+    ),
 }
 
 READS: dict[str, Callable] = {
@@ -152,4 +215,4 @@ def test_no_drive_matches_the_pattern(root):
 def test_error_types(root):
     (root / DATE / "calib_cam_to_cam.txt").write_text("P_rect_02: 1 2\n")
     with pytest.raises(KittiFormatError):
-        find_drives(root)[0].calibration
+        _ = find_drives(root)[0].calibration

@@ -69,7 +69,9 @@ def test_ego_motion_matches_pykitti(drive, reference):
     np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-9)
     ref = [p.T_w_imu for p in reference.oxts]
     for i in range(1, 108):
-        np.testing.assert_allclose(invert(poses[i - 1]) @ poses[i], invert(ref[i - 1]) @ ref[i], atol=1e-8)  # nm: float64 at Mercator magnitudes
+        np.testing.assert_allclose(
+            invert(poses[i - 1]) @ poses[i], invert(ref[i - 1]) @ ref[i], atol=1e-8
+        )  # nm: float64 at Mercator magnitudes
     np.testing.assert_allclose(poses[-1], invert(ref[0]) @ ref[-1], atol=1e-6)
 
 
@@ -97,11 +99,12 @@ def test_tracklets_of_the_real_drive(drive):
     first = tracks[0]
     assert first.track_id == 0 and first.first_frame == 0 and first.num_frames == 14
     assert first.size_hwl == pytest.approx((2.1672349, 1.7057118, 4.3293562))
-    assert first.poses[0] == pytest.approx([25.212516037456261, 8.6033915444744817, -1.7921571450416216, 0, 0,
-                                            -3.1842001424562025])
+    assert first.poses[0] == pytest.approx(
+        [25.212516037456261, 8.6033915444744817, -1.7921571450416216, 0, 0, -3.1842001424562025]
+    )
     assert first.states[:2] == (PoseState.LABELED, PoseState.INTERPOLATED)
     assert first.occlusion[0] is Occlusion.VISIBLE and first.truncation[0] is Truncation.IN_IMAGE
-    assert all(0 <= t.first_frame and t.last_frame < 108 for t in tracks)
+    assert all(t.first_frame >= 0 and t.last_frame < 108 for t in tracks)
 
 
 def test_images(drive):

@@ -13,7 +13,9 @@ from bevmod_core.describe import describe
 
 
 def info(
-    path: Annotated[Path, typer.Argument(help="A KITTI raw root (or drive folder), a labels .mcap, a flow .h5 or a checkpoint.")],
+    path: Annotated[
+        Path, typer.Argument(help="A KITTI raw root (or drive folder), a labels .mcap, a flow .h5 or a checkpoint.")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON.")] = False,
 ) -> None:
     """Print what a KITTI raw root or a bevmod artifact holds: drives, frames, sensors, provenance."""

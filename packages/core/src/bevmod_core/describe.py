@@ -79,8 +79,11 @@ def describe_mcap(path: Path) -> dict[str, Any]:
     stats = summary.statistics
     counts = stats.channel_message_counts if stats else {}
     channels = {
-        ch.topic: {"schema": summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
-                   "encoding": ch.message_encoding, "messages": counts.get(ch.id, 0)}
+        ch.topic: {
+            "schema": summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
+            "encoding": ch.message_encoding,
+            "messages": counts.get(ch.id, 0),
+        }
         for ch in summary.channels.values()
     }
     info: dict[str, Any] = {"mcap": str(path), "channels": channels}
@@ -97,9 +100,13 @@ def describe_hdf5(path: Path) -> dict[str, Any]:
     try:
         with h5py.File(path, "r") as f:
             attrs = {k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in f.attrs.items()}
-            groups = {name: {"datasets": len(g.keys()) if isinstance(g, h5py.Group) else 1, **{
-                k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in g.attrs.items()}}
-                for name, g in f.items()}
+            groups = {
+                name: {
+                    "datasets": len(g.keys()) if isinstance(g, h5py.Group) else 1,
+                    **{k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in g.attrs.items()},
+                }
+                for name, g in f.items()
+            }
     except OSError as exc:
         raise InputError(f"not a readable HDF5 file ({exc})", path) from None
     return {"hdf5": str(path), "attributes": attrs, "groups": groups}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -20,7 +21,7 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
 
 
-def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def make_transform(R: ArrayLike, t: ArrayLike) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)

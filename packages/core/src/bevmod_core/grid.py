@@ -7,6 +7,7 @@ columns grow with x, so the ego sits at the bottom centre.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -69,7 +70,7 @@ class BEVGrid:
         edges = np.arange(self.z_min, self.z_max + 1e-9, step)
         if edges[-1] < self.z_max - 1e-9:
             edges = np.append(edges, self.z_max)
-        return [(float(a), float(b)) for a, b in zip(edges[:-1], edges[1:])]
+        return [(float(a), float(b)) for a, b in itertools.pairwise(edges)]
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

@@ -17,7 +17,15 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
-_PACKAGES = ("bevmod-core", "bevmod-synth", "bevmod-label", "bevmod-flow", "bevmod-model", "bevmod-train", "bevmod-eval")
+_PACKAGES = (
+    "bevmod-core",
+    "bevmod-synth",
+    "bevmod-label",
+    "bevmod-flow",
+    "bevmod-model",
+    "bevmod-train",
+    "bevmod-eval",
+)
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:

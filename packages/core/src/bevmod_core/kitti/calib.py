@@ -99,7 +99,7 @@ class Calibration:
     def image_size(self, camera: int = 2) -> tuple[int, int]:
         """(width, height) of the rectified images the calibration describes."""
         w, h = self.S_rect[camera]
-        return int(round(w)), int(round(h))
+        return round(w), round(h)
 
     def P_cam2(self, image_size: tuple[int, int] | None = None) -> np.ndarray:
         """``P_rect_02`` as the projection of points in the rectified camera-2 frame.

@@ -50,9 +50,10 @@ def read_oxts(oxts_dir: Path, count: int | None = None) -> np.ndarray:
     files = sorted(data_dir.glob("*.txt"))
     if not files:
         raise KittiFormatError("no OXTS packets found", data_dir)
+    names = [f.name for f in files]
     expected = [f"{i:010d}.txt" for i in range(len(files))]
-    if [f.name for f in files] != expected:
-        missing = next(e for e, f in zip(expected + [""], [f.name for f in files] + [""]) if e != f)
+    if names != expected:
+        missing = next(e for e, n in zip(expected, names, strict=True) if e != n)
         raise KittiFormatError(f"OXTS packets are not numbered 0..{len(files) - 1} (first gap at {missing})", data_dir)
     if count is not None and count != len(files):
         raise KittiFormatError(f"{len(files)} OXTS packets but {count} timestamps", data_dir)

@@ -120,7 +120,9 @@ def read_tracklets(path: Path) -> list[Tracklet]:
         raise KittiFormatError("no <tracklets> element (not a KITTI tracklet file)", path)
     items = _items(container)
     if len(items) != _count(container, path, "<tracklets>"):
-        raise KittiFormatError(f"<tracklets> says {_count(container, path, '<tracklets>')} items, found {len(items)}", path)
+        raise KittiFormatError(
+            f"<tracklets> says {_count(container, path, '<tracklets>')} items, found {len(items)}", path
+        )
     return [_parse_tracklet(i, item, path) for i, item in enumerate(items)]
 
 
@@ -138,7 +140,9 @@ def _parse_tracklet(track_id: int, item: ET.Element, path: Path) -> Tracklet:
         raise KittiFormatError(f"{where}: <poses> is missing", path)
     pose_items = _items(poses_elem)
     if len(pose_items) != _count(poses_elem, path, where):
-        raise KittiFormatError(f"{where}: <poses> says {_count(poses_elem, path, where)} items, found {len(pose_items)}", path)
+        raise KittiFormatError(
+            f"{where}: <poses> says {_count(poses_elem, path, where)} items, found {len(pose_items)}", path
+        )
     if not pose_items:
         raise KittiFormatError(f"{where}: has no poses", path)
     poses, states, occl, occl_kf, trunc, amt_occl, amt_border = [], [], [], [], [], [], []
