@@ -1,0 +1,1 @@
+"""bevmod eval: the paper's metrics, the IPM baseline and speed, written as a report a person reads."""

@@ -1,0 +1,322 @@
+"""The metrics: pure numpy, unit-tested on hand-made masks (the nuScenes-devkit way).
+
+Everything is counted in BEV cells. A prediction is two probability maps,
+moving and static, each thresholded on its own (the network has one sigmoid
+per output channel, so a cell may be both). Conventions, all declared here
+and in the package README:
+
+- accumulated IoU: TP, FP, FN summed over every cell of every frame, then
+  TP / (TP + FP + FN) once; this is the semantic-segmentation mIoU's IoU.
+- per-frame mean moving IoU: the moving IoU of each frame, averaged over
+  frames. A frame with no moving cell in ground truth *and* prediction has
+  no IoU (0/0): it is skipped and counted in ``frames_empty``. A frame with
+  moving cells in only one of the two scores 0.
+- two-class mean: the mean of the accumulated moving and static IoUs (the
+  paper's output classes); moving/background mean: the mean of the moving
+  IoU and the IoU of "not moving" (the other reading of a binary mIoU).
+- precision TP / (TP + FP), recall TP / (TP + FN).
+- a ratio whose denominator is 0 is undefined: ``None`` in summaries.
+- per range: the same, on the grid rows whose cell centres lie in each
+  forward bin [z0, z1) of ``BEVGrid.range_bins``.
+- per class: the prediction has no class, so a class's IoU is scored on
+  the cells of that class and the cells of no object, the cells of other
+  objects ignored; its recalls (moving and static) use that class's cells
+  only.
+- precision-recall curves: scores binned at 1/bins (a score s falls in bin
+  floor(s * bins)); at threshold k / bins a cell is positive when its bin
+  is >= k. Average precision is the step-wise area sum((R_k - R_k+1) P_k).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bevmod_core.grid import BEVGrid
+
+
+def ratio(numerator: float, denominator: float) -> float | None:
+    """numerator / denominator, or None when it is 0/0-like (denominator 0)."""
+    return float(numerator) / float(denominator) if denominator else None
+
+
+def mean_defined(*values: float | None) -> float | None:
+    """The mean of values that are all defined, else None (a mean over an undefined class is undefined)."""
+    if any(v is None for v in values):
+        return None
+    return float(np.mean(values))
+
+
+@dataclass(frozen=True)
+class Confusion:
+    """Cell counts of one binary class: true/false positives, false negatives, true negatives."""
+
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    tn: int = 0
+
+    def __add__(self, other: Confusion) -> Confusion:
+        return Confusion(self.tp + other.tp, self.fp + other.fp, self.fn + other.fn, self.tn + other.tn)
+
+    @classmethod
+    def of(cls, pred: np.ndarray, gt: np.ndarray, region: np.ndarray | None = None) -> Confusion:
+        """Counts of boolean masks ``pred`` against ``gt``, over ``region`` (all cells when None)."""
+        pred, gt = np.asarray(pred, dtype=bool), np.asarray(gt, dtype=bool)
+        if pred.shape != gt.shape:
+            raise ValueError(f"prediction {pred.shape} and ground truth {gt.shape} differ in shape")
+        if region is not None:
+            pred, gt = pred[region], gt[region]
+        tp = int(np.count_nonzero(pred & gt))
+        fp = int(np.count_nonzero(pred & ~gt))
+        fn = int(np.count_nonzero(~pred & gt))
+        return cls(tp, fp, fn, int(pred.size) - tp - fp - fn)
+
+    @property
+    def iou(self) -> float | None:
+        return ratio(self.tp, self.tp + self.fp + self.fn)
+
+    @property
+    def negative_iou(self) -> float | None:
+        """IoU of the complement class ("not this class"): TN / (TN + FP + FN)."""
+        return ratio(self.tn, self.tn + self.fp + self.fn)
+
+    @property
+    def precision(self) -> float | None:
+        return ratio(self.tp, self.tp + self.fp)
+
+    @property
+    def recall(self) -> float | None:
+        return ratio(self.tp, self.tp + self.fn)
+
+    def to_dict(self) -> dict[str, int]:
+        return {"tp": self.tp, "fp": self.fp, "fn": self.fn, "tn": self.tn}
+
+
+@dataclass
+class RegionScore:
+    """Moving and static confusions of one region of the grid, accumulated over frames."""
+
+    moving: Confusion = field(default_factory=Confusion)
+    static: Confusion = field(default_factory=Confusion)
+    frame_moving_ious: list[float] = field(default_factory=list)
+    frames_empty: int = 0
+
+    def add(
+        self, pred_moving: np.ndarray, pred_static: np.ndarray, gt_moving: np.ndarray, gt_static: np.ndarray
+    ) -> float | None:
+        """Add one frame (boolean masks of the region); return its moving IoU, None when empty in both."""
+        moving = Confusion.of(pred_moving, gt_moving)
+        self.moving += moving
+        self.static += Confusion.of(pred_static, gt_static)
+        frame_iou = moving.iou
+        if frame_iou is None:
+            self.frames_empty += 1
+        else:
+            self.frame_moving_ious.append(frame_iou)
+        return frame_iou
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "moving_iou": self.moving.iou,
+            "static_iou": self.static.iou,
+            "mean_iou_moving_static": mean_defined(self.moving.iou, self.static.iou),
+            "mean_iou_moving_background": mean_defined(self.moving.iou, self.moving.negative_iou),
+            "frame_mean_moving_iou": float(np.mean(self.frame_moving_ious)) if self.frame_moving_ious else None,
+            "moving_precision": self.moving.precision,
+            "moving_recall": self.moving.recall,
+            "static_precision": self.static.precision,
+            "static_recall": self.static.recall,
+            "frames_scored": len(self.frame_moving_ious),
+            "frames_empty": self.frames_empty,
+            "cells": {"moving": self.moving.to_dict(), "static": self.static.to_dict()},
+        }
+
+
+@dataclass
+class ClassScore:
+    """Per-class counts: IoU on this class's cells plus the cells of no object; recalls on this class's cells."""
+
+    moving: Confusion = field(default_factory=Confusion)
+    static: Confusion = field(default_factory=Confusion)
+    moving_cells: int = 0
+    moving_hits: int = 0
+    static_cells: int = 0
+    static_hits: int = 0
+
+    def add(
+        self,
+        pred_moving: np.ndarray,
+        pred_static: np.ndarray,
+        gt_moving: np.ndarray,
+        gt_static: np.ndarray,
+        gt_class: np.ndarray,
+        class_id: int,
+    ) -> None:
+        this_class = gt_class == class_id
+        region = this_class | (gt_class == 0)
+        self.moving += Confusion.of(pred_moving, gt_moving, region)
+        self.static += Confusion.of(pred_static, gt_static, region)
+        moving_cells, static_cells = gt_moving & this_class, gt_static & this_class
+        self.moving_cells += int(np.count_nonzero(moving_cells))
+        self.moving_hits += int(np.count_nonzero(moving_cells & pred_moving))
+        self.static_cells += int(np.count_nonzero(static_cells))
+        self.static_hits += int(np.count_nonzero(static_cells & pred_static))
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "moving_iou": self.moving.iou,
+            "static_iou": self.static.iou,
+            "mean_iou_moving_static": mean_defined(self.moving.iou, self.static.iou),
+            "moving_recall": ratio(self.moving_hits, self.moving_cells),
+            "static_recall": ratio(self.static_hits, self.static_cells),
+            "moving_cells": self.moving_cells,
+            "static_cells": self.static_cells,
+        }
+
+
+@dataclass
+class PrecisionRecall:
+    """Streaming precision-recall curve of one class: score histograms of positive and negative cells."""
+
+    bins: int = 100
+    positives: np.ndarray = field(init=False)
+    negatives: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.positives = np.zeros(self.bins, dtype=np.int64)
+        self.negatives = np.zeros(self.bins, dtype=np.int64)
+
+    def add(self, scores: np.ndarray, gt: np.ndarray) -> None:
+        scores, gt = np.asarray(scores, dtype=np.float64), np.asarray(gt, dtype=bool)
+        index = np.clip(np.floor(scores * self.bins).astype(np.int64), 0, self.bins - 1)
+        self.positives += np.bincount(index[gt], minlength=self.bins)
+        self.negatives += np.bincount(index[~gt], minlength=self.bins)
+
+    def curve(self) -> dict[str, Any]:
+        """Thresholds k/bins (k = 0 .. bins-1) with precision and recall there (None where undefined), and AP."""
+        tp = np.cumsum(self.positives[::-1])[::-1]  # cells scoring in bin >= k that are positive
+        fp = np.cumsum(self.negatives[::-1])[::-1]
+        total = int(self.positives.sum())
+        precision = [ratio(t, t + f) for t, f in zip(tp, fp, strict=True)]
+        recall = [ratio(t, total) for t in tp]
+        return {
+            "thresholds": [k / self.bins for k in range(self.bins)],
+            "precision": precision,
+            "recall": recall,
+            "average_precision": self._average_precision(precision, recall),
+        }
+
+    @staticmethod
+    def _average_precision(precision: list[float | None], recall: list[float | None]) -> float | None:
+        if not recall or recall[0] is None:
+            return None  # no positive cell anywhere
+        area, previous_recall = 0.0, 0.0
+        for p, r in zip(reversed(precision), reversed(recall), strict=True):  # from the highest threshold down
+            assert r is not None
+            if p is not None and r > previous_recall:
+                area += (r - previous_recall) * p
+                previous_recall = r
+        return area
+
+
+def range_rows(grid: BEVGrid, step: float = 10.0) -> list[tuple[str, slice]]:
+    """(label, row slice) per forward bin [z0, z1): the rows whose cell centres lie in the bin."""
+    _, z = grid.to_metric(np.zeros(grid.rows), np.arange(grid.rows) + 0.5)
+    bins = []
+    for z0, z1 in grid.range_bins(step):
+        rows = np.flatnonzero((z >= z0) & (z < z1))
+        label = f"{z0:g}-{z1:g} m"
+        bins.append((label, slice(int(rows[0]), int(rows[-1]) + 1) if rows.size else slice(0, 0)))
+    return bins
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What one frame scored, kept so that the report can pick good and hard frames."""
+
+    key: Any
+    moving_iou: float | None
+    gt_moving_cells: int
+    pred_moving_cells: int
+
+
+class BevMetrics:
+    """Accumulates every metric of the report over the frames of one checkpoint's evaluation."""
+
+    def __init__(
+        self,
+        grid: BEVGrid,
+        classes: dict[str, int],
+        threshold: float = 0.5,
+        range_step: float = 10.0,
+        pr_bins: int = 100,
+    ):
+        """``classes``: class name -> value of the ground-truth class layer (0 is no object)."""
+        self.grid = grid
+        self.classes = dict(classes)
+        self.threshold = threshold
+        self.range_step = range_step
+        self.overall = RegionScore()
+        self.ranges = {label: (rows, RegionScore()) for label, rows in range_rows(grid, range_step)}
+        self.per_class = {name: ClassScore() for name in self.classes}
+        self.pr = {"moving": PrecisionRecall(pr_bins), "static": PrecisionRecall(pr_bins)}
+        self.frames: list[FrameResult] = []
+
+    def add(
+        self,
+        key: Any,
+        prob_moving: np.ndarray,
+        prob_static: np.ndarray,
+        gt_moving: np.ndarray,
+        gt_static: np.ndarray,
+        gt_class: np.ndarray,
+    ) -> FrameResult:
+        """Score one frame: probabilities in [0, 1] and ground-truth layers, all of the grid's shape."""
+        for name, array in (("prob_moving", prob_moving), ("prob_static", prob_static), ("gt_moving", gt_moving),
+                            ("gt_static", gt_static), ("gt_class", gt_class)):  # fmt: skip
+            if array.shape != self.grid.shape:
+                raise ValueError(f"{name} has shape {array.shape}, the grid is {self.grid.shape}")
+        gt_moving, gt_static = np.asarray(gt_moving, bool), np.asarray(gt_static, bool)
+        pred_moving, pred_static = prob_moving >= self.threshold, prob_static >= self.threshold
+        frame_iou = self.overall.add(pred_moving, pred_static, gt_moving, gt_static)
+        for rows, score in self.ranges.values():
+            score.add(pred_moving[rows], pred_static[rows], gt_moving[rows], gt_static[rows])
+        for name, class_id in self.classes.items():
+            self.per_class[name].add(pred_moving, pred_static, gt_moving, gt_static, gt_class, class_id)
+        self.pr["moving"].add(prob_moving, gt_moving)
+        self.pr["static"].add(prob_static, gt_static)
+        result = FrameResult(key, frame_iou, int(gt_moving.sum()), int(pred_moving.sum()))
+        self.frames.append(result)
+        return result
+
+    def conventions(self) -> dict[str, Any]:
+        """The conventions these numbers follow, for the report's meta block."""
+        return {
+            "unit": "BEV cells",
+            "decision_threshold": self.threshold,
+            "decision": "each output channel (moving, static) thresholded on its own: prob >= threshold",
+            "accumulated_iou": "TP, FP, FN summed over all cells of all frames, then TP / (TP + FP + FN)",
+            "frame_mean_moving_iou": "mean over frames of the frame's moving IoU; frames with no moving cell in "
+            "ground truth and prediction are skipped and counted (frames_empty); one-sided empty frames score 0",
+            "mean_iou_moving_static": "mean of the accumulated moving and static IoUs",
+            "mean_iou_moving_background": "mean of the accumulated moving IoU and the IoU of not-moving cells",
+            "undefined": "a ratio with denominator 0 is null",
+            "per_range": f"rows whose cell centre lies in each forward bin [z0, z1) of {self.range_step:g} m",
+            "per_class": "IoU over the class's cells plus cells of no object (other objects' cells ignored); "
+            "recalls over the class's cells",
+            "class_layer_values": self.classes,
+            "pr_curves": f"scores binned at 1/{self.pr['moving'].bins}; positive when bin >= threshold bin; "
+            "AP = sum((R_k - R_k+1) * P_k)",
+        }
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "overall": self.overall.summary(),
+            "per_range": {label: score.summary() for label, (_, score) in self.ranges.items()},
+            "per_class": {name: score.summary() for name, score in self.per_class.items()},
+            "pr_curves": {name: pr.curve() for name, pr in self.pr.items()},
+            "frames": len(self.frames),
+        }
