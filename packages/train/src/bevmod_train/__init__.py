@@ -1,0 +1,1 @@
+"""bevmod train: BEV-MODNet training."""
