@@ -1,0 +1,50 @@
+"""The network's input contract: how a frame, a flow field and the previous frame become tensors.
+
+- RGB (and the previous frame for motion "rgb_prev"): float in [0, 1],
+  normalised with ImageNet's mean and std, as the ResNet18 weights expect.
+- Flow: (u, v) in pixels divided by the flow field's own (width, height), so
+  a flow field means the same at every resolution and resizing it to the
+  input size needs no rescaling. Values are small (KITTI's largest motions,
+  ~100 px of 1242, give ~0.1); the first BatchNorm rescales them.
+- Resizing is bilinear with pixel centres aligned (align_corners=False,
+  antialiased when shrinking), the convention of
+  `bevmod_core.kitti.calib.scale_projection`, which scales P to the same size.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812 (PyTorch's own convention)
+from torch import Tensor
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def resize(channels_first: Tensor, size: tuple[int, int]) -> Tensor:
+    """Resize (C, H, W) to ``size`` (width, height), pixel centres aligned."""
+    width, height = size
+    if tuple(channels_first.shape[-2:]) == (height, width):
+        return channels_first
+    return F.interpolate(channels_first[None], size=(height, width), mode="bilinear", antialias=True)[0]
+
+
+def rgb_tensor(image: np.ndarray, size: tuple[int, int]) -> Tensor:
+    """An RGB uint8 image (H, W, 3) as the network's normalised (3, height, width) input at ``size`` (width, height)."""
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an RGB uint8 image (H, W, 3), got {image.dtype} {image.shape}")
+    x = resize(torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float() / 255.0, size)
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return (x - mean) / std
+
+
+def flow_tensor(flow: np.ndarray, size: tuple[int, int]) -> Tensor:
+    """A flow field (H, W, 2) of (u, v) in pixels as the network's (2, height, width) input at ``size`` (width, height)."""
+    if flow.ndim != 3 or flow.shape[2] != 2:
+        raise ValueError(f"expected a flow field (H, W, 2), got {flow.shape}")
+    h, w = flow.shape[:2]
+    normalised = torch.from_numpy(np.ascontiguousarray(flow, dtype=np.float32)).permute(2, 0, 1)
+    normalised = normalised / torch.tensor([w, h], dtype=torch.float32).view(2, 1, 1)
+    return resize(normalised, size)
