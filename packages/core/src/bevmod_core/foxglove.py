@@ -137,11 +137,13 @@ def scene_update(ns: int, entities: Sequence[SceneEntity]) -> SceneUpdate:
     )
 
 
-def uint8_grid(ns: int, frame_id: str, T_frame_grid: np.ndarray, cell_size: float, layers: Mapping[str, np.ndarray]) -> Grid:
+def uint8_grid(
+    ns: int, frame_id: str, T_frame_grid: np.ndarray, cell_size: float, layers: Mapping[str, np.ndarray]
+) -> Grid:
     """A grid of interleaved uint8 layers, each (rows, cols); row 0 and column 0 sit at the pose's origin."""
     names = list(layers)
     stacked = np.stack([np.asarray(layers[n], dtype=np.uint8) for n in names], axis=-1)
-    rows, cols, depth = stacked.shape
+    _, cols, depth = stacked.shape
     return Grid(
         timestamp=timestamp(ns),
         frame_id=frame_id,
@@ -150,7 +152,9 @@ def uint8_grid(ns: int, frame_id: str, T_frame_grid: np.ndarray, cell_size: floa
         cell_size=Vector2(x=float(cell_size), y=float(cell_size)),
         row_stride=cols * depth,
         cell_stride=depth,
-        fields=[PackedElementField(name=n, offset=i, type=PackedElementField.NumericType.UINT8) for i, n in enumerate(names)],
+        fields=[
+            PackedElementField(name=n, offset=i, type=PackedElementField.NumericType.UINT8) for i, n in enumerate(names)
+        ],
         data=stacked.tobytes(),
     )
 

@@ -1,0 +1,351 @@
+"""The labels MCAP (written by ``bevmod label``): its layout, and `LabelsReader` for random access.
+
+Layout (DESIGN.md, "The labels MCAP"): one channel per topic *and drive*
+(channel metadata ``{"drive": <name>}``), every message of a frame logged at
+the frame's camera timestamp, zstd chunks, and the metadata record
+``bevmod.dataset`` holding the grid, the label configuration, provenance,
+the source drives and the statistics. Because each drive has its own
+channels and a drive's timestamps strictly increase, the MCAP's own message
+indexes locate any (drive, frame) without decompressing a chunk; the reader
+builds that index on open and then decodes only the chunk that is asked for.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import struct
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from bevmod_core.errors import InputError
+from bevmod_core.grid import BEVGrid
+
+TOPIC_IMAGE = "/camera/image_02"
+TOPIC_CALIBRATION = "/camera/calibration"
+TOPIC_TF = "/tf"
+TOPIC_OBJECTS = "/objects"
+TOPIC_BEV = "/bev/labels"
+TOPIC_FRONT_VIEW = "/camera/labels"
+TOPIC_RECORDS = "/bevmod/frame_labels"
+DATASET_METADATA = "bevmod.dataset"
+RECORD_SCHEMA_NAME = "bevmod.FrameLabels"
+CHANNEL_DRIVE_KEY = "drive"
+
+# Coordinate frames named in /tf and in every message's frame_id.
+FRAME_WORLD, FRAME_IMU, FRAME_VELODYNE, FRAME_CAMERA = "world", "imu", "velodyne", "camera_02"
+
+BEV_LAYERS = ("moving", "static", "class_id")  # the uint8 layers of /bev/labels, in this order
+FRONT_VIEW_BACKGROUND, FRONT_VIEW_MOVING, FRONT_VIEW_STATIC = 0, 1, 2
+
+_OBJECT_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "required": [
+        "track_id", "class", "moving", "speed_mps", "center_cam", "size_lwh", "yaw_cam", "distance_m",
+        "in_fov", "in_range", "labelled", "occlusion", "truncation", "decided_by",
+    ],
+    "additionalProperties": False,
+    "properties": {
+        "track_id": {"type": "integer", "minimum": 0, "description": "0-based index of the tracklet in tracklet_labels.xml"},
+        "class": {"type": "string", "description": "the tracklet's objectType (Car, Van, Truck, Pedestrian, ...)"},
+        "moving": {"type": "boolean", "description": "the motion decision for this object in this frame"},
+        "speed_mps": {"type": "number", "minimum": 0, "description": "windowed world-frame ground speed (m/s)"},
+        "center_cam": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
+                       "description": "centre of the 3D box in rectified camera-2 coordinates (m; x right, y down, z forward)"},
+        "size_lwh": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
+                     "description": "box length, width, height (m)"},
+        "yaw_cam": {"type": "number", "description": "rotation about the camera y axis (rad), KITTI's rotation_y"},
+        "distance_m": {"type": "number", "minimum": 0, "description": "distance of the box centre from camera 2 in the xz-plane (m)"},
+        "in_fov": {"type": "boolean", "description": "the footprint overlaps camera 2's horizontal field of view"},
+        "in_range": {"type": "boolean", "description": "the footprint overlaps the BEV grid"},
+        "labelled": {"type": "boolean", "description": "drawn in the BEV and front-view masks (labelled class, in_fov and in_range)"},
+        "occlusion": {"type": "integer", "enum": [-1, 0, 1, 2], "description": "tracklet occlusion: -1 unset, 0 visible, 1 partly, 2 fully"},
+        "truncation": {"type": "integer", "enum": [-1, 0, 1, 2, 99],
+                       "description": "tracklet truncation: -1 unset, 0 in image, 1 truncated, 2 out of image, 99 behind image"},
+        "decided_by": {"type": "string", "enum": ["window", "static_track", "short_track", "single_frame", "override"],
+                       "description": "which rule of the motion decision set `moving` (see packages/label/README.md)"},
+    },
+}  # fmt: skip
+
+FRAME_LABELS_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": RECORD_SCHEMA_NAME,
+    "description": "The labels of one frame of a KITTI raw drive, written by `bevmod label` on /bevmod/frame_labels.",
+    "type": "object",
+    "required": ["drive", "frame", "timestamp_ns", "has_image", "objects"],
+    "additionalProperties": False,
+    "properties": {
+        "drive": {"type": "string", "description": "drive folder name, e.g. 2011_09_26_drive_0001_sync"},
+        "frame": {"type": "integer", "minimum": 0, "description": "frame index within the drive"},
+        "timestamp_ns": {
+            "type": "integer",
+            "description": "the frame's camera timestamp (ns since the epoch, UTC); also the log time",
+        },
+        "has_image": {"type": "boolean", "description": "whether /camera/image_02 holds this frame's image"},
+        "objects": {"type": "array", "items": _OBJECT_SCHEMA, "description": "every tracklet present in this frame"},
+    },
+}
+
+
+@dataclass(frozen=True)
+class FrameKey:
+    drive: str
+    frame: int
+    timestamp_ns: int
+    has_image: bool
+
+
+@dataclass(frozen=True)
+class BevLabels:
+    moving: np.ndarray  # bool (rows, cols)
+    static: np.ndarray  # bool (rows, cols)
+    class_id: np.ndarray  # uint8 (rows, cols): 0 none, else 1 + index into OBJECT_TYPES
+
+
+@dataclass(frozen=True)
+class CameraInfo:
+    P: np.ndarray  # 3x4 projection of rectified camera-2 points at the stored image size
+    width: int
+    height: int
+
+
+@dataclass(frozen=True)
+class _ChunkPlace:
+    start: int  # file offset of the chunk record
+    length: int
+    compression: str
+    uncompressed_size: int
+
+
+_MESSAGE_OPCODE, _CHUNK_OPCODE, _MESSAGE_INDEX_OPCODE = 0x05, 0x06, 0x07
+
+
+class LabelsReader:
+    """Random access to a labels MCAP by (drive, frame). Use as a context manager.
+
+    Reads with ``os.pread``, so one reader may be shared by processes forked
+    from its owner (e.g. DataLoader workers); pickling reopens the file.
+    """
+
+    def __init__(self, path: Path, cache_chunks: int = 8):
+        self.path = Path(path)
+        self._cache_size = cache_chunks
+        self._cache: OrderedDict[int, bytes] = OrderedDict()
+        self._open_and_index()
+
+    # --- lifecycle ------------------------------------------------------
+
+    def __enter__(self) -> LabelsReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"path": self.path, "cache_size": self._cache_size}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(state["path"], state["cache_size"])  # type: ignore[misc]
+
+    # --- the public interface ---------------------------------------------
+
+    def record(self, drive: str, frame: int) -> dict[str, Any]:
+        """The frame's `bevmod.FrameLabels` record."""
+        return json.loads(self._payload(drive, TOPIC_RECORDS, frame))
+
+    def image(self, drive: str, frame: int) -> np.ndarray:
+        """Camera 2's frame as RGB uint8 (H, W, 3)."""
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        if not self._key(drive, frame).has_image:
+            raise InputError(f"{drive} frame {frame} has no image (has_image is false)", self.path)
+        data = CompressedImage.FromString(self._payload(drive, TOPIC_IMAGE, frame)).data
+        bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+    def bev(self, drive: str, frame: int) -> BevLabels:
+        from foxglove_schemas_protobuf.Grid_pb2 import Grid
+
+        from bevmod_core.foxglove import grid_layers
+
+        layers = grid_layers(Grid.FromString(self._payload(drive, TOPIC_BEV, frame)))
+        return BevLabels(moving=layers["moving"] > 0, static=layers["static"] > 0, class_id=layers["class_id"].copy())
+
+    def front_view(self, drive: str, frame: int) -> np.ndarray:
+        """uint8 (H, W): 0 background, 1 moving, 2 static, at the stored image size."""
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        data = CompressedImage.FromString(self._payload(drive, TOPIC_FRONT_VIEW, frame)).data
+        return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+
+    def camera(self, drive: str) -> CameraInfo:
+        try:
+            cam = self.dataset["drives"][drive]["camera"]
+        except KeyError:
+            raise InputError(f"no drive {drive!r} in the labels", self.path) from None
+        return CameraInfo(
+            P=np.array(cam["P"], dtype=np.float64).reshape(3, 4), width=int(cam["width"]), height=int(cam["height"])
+        )
+
+    @property
+    def drives(self) -> list[str]:
+        return sorted(self._timestamps)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    # --- index ------------------------------------------------------------
+
+    def _open_and_index(self) -> None:
+        from mcap.exceptions import McapError
+        from mcap.reader import SeekingReader
+
+        self._fd: int | None = None
+        try:
+            with open(self.path, "rb") as f:
+                reader = SeekingReader(f)
+                summary = reader.get_summary()
+                metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        except FileNotFoundError:
+            raise InputError("labels file does not exist", self.path) from None
+        except (McapError, ValueError, EOFError, struct.error) as exc:
+            raise InputError(f"not a readable MCAP file ({exc})", self.path) from None
+        if summary is None or not summary.chunk_indexes:
+            raise InputError("MCAP has no summary or chunk index (was it written completely?)", self.path)
+        if DATASET_METADATA not in metadata:
+            raise InputError(
+                f"not a bevmod labels MCAP (no '{DATASET_METADATA}' metadata)",
+                self.path,
+                hint="make one with `bevmod label`",
+            )
+        self.dataset: dict[str, Any] = json.loads(metadata[DATASET_METADATA]["json"])
+        self.artifact_id: str = self.dataset["provenance"]["artifact_id"]
+        self.grid = BEVGrid.from_dict(self.dataset["grid"])
+        self._fd = os.open(self.path, os.O_RDONLY)
+
+        channel_of = {
+            cid: (ch.metadata.get(CHANNEL_DRIVE_KEY, ""), ch.topic)
+            for cid, ch in summary.channels.items()
+            if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS)
+        }
+        self._chunks = [
+            _ChunkPlace(ci.chunk_start_offset, ci.chunk_length, ci.compression, ci.uncompressed_size)
+            for ci in summary.chunk_indexes
+        ]
+        # (drive, topic) -> {log_time: (chunk number, offset of the message in the chunk's records)}
+        places: dict[tuple[str, str], dict[int, tuple[int, int]]] = {key: {} for key in channel_of.values()}
+        for number, ci in enumerate(summary.chunk_indexes):
+            wanted = [off for cid, off in ci.message_index_offsets.items() if cid in channel_of]
+            if not wanted:
+                continue
+            begin = ci.chunk_start_offset + ci.chunk_length
+            block = self._read(begin, ci.message_index_length)
+            for channel_id, entries in _message_indexes(block):
+                if channel_id in channel_of:
+                    target = places[channel_of[channel_id]]
+                    for log_time, offset in entries:
+                        target[int(log_time)] = (number, int(offset))
+        self._places = places
+        # A drive's frames are its record messages in time order (timestamps strictly increase within a drive).
+        self._timestamps = {
+            drive: sorted(entries) for (drive, topic), entries in places.items() if topic == TOPIC_RECORDS
+        }
+        keys = []
+        for drive in sorted(self._timestamps):
+            expected = self.dataset["drives"].get(drive, {}).get("frames")
+            if expected != len(self._timestamps[drive]):
+                raise InputError(
+                    f"drive {drive} has {len(self._timestamps[drive])} records, metadata says {expected}", self.path
+                )
+            images = places.get((drive, TOPIC_IMAGE), {})
+            keys.extend(FrameKey(drive, i, t, t in images) for i, t in enumerate(self._timestamps[drive]))
+        self.frames: list[FrameKey] = keys
+        self._keys = {(k.drive, k.frame): k for k in keys}
+
+    def _key(self, drive: str, frame: int) -> FrameKey:
+        try:
+            return self._keys[(drive, int(frame))]
+        except KeyError:
+            raise InputError(f"no frame {frame} of drive {drive!r} in the labels", self.path) from None
+
+    # --- reading ----------------------------------------------------------
+
+    def _read(self, offset: int, length: int) -> bytes:
+        if self._fd is None:
+            raise InputError("labels reader is closed", self.path)
+        data = os.pread(self._fd, length, offset)
+        if len(data) != length:
+            raise InputError(f"file ends early (wanted {length} bytes at {offset})", self.path)
+        return data
+
+    def _payload(self, drive: str, topic: str, frame: int) -> bytes:
+        key = self._key(drive, frame)
+        try:
+            number, offset = self._places[(drive, topic)][key.timestamp_ns]
+        except KeyError:
+            raise InputError(f"no {topic} message for {drive} frame {frame}", self.path) from None
+        records = self._chunk_records(number)
+        opcode = records[offset]
+        (length,) = struct.unpack_from("<Q", records, offset + 1)
+        if opcode != _MESSAGE_OPCODE:
+            raise InputError(f"message index points at record opcode {opcode:#x}, not a message", self.path)
+        body = offset + 9
+        return records[body + 22 : body + length]  # channel id 2, sequence 4, log time 8, publish time 8
+
+    def _chunk_records(self, number: int) -> bytes:
+        cached = self._cache.get(number)
+        if cached is not None:
+            self._cache.move_to_end(number)
+            return cached
+        place = self._chunks[number]
+        raw = self._read(place.start, place.length)
+        if raw[0] != _CHUNK_OPCODE:
+            raise InputError(f"chunk index points at record opcode {raw[0]:#x}, not a chunk", self.path)
+        # opcode 1, length 8, start 8, end 8, uncompressed size 8, crc 4, compression (4 + n), records length 8
+        (name_len,) = struct.unpack_from("<I", raw, 37)
+        (data_len,) = struct.unpack_from("<Q", raw, 41 + name_len)
+        data = raw[49 + name_len : 49 + name_len + data_len]
+        records = _decompress(data, place.compression, place.uncompressed_size, self.path)
+        self._cache[number] = records
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return records
+
+
+def _message_indexes(block: bytes) -> list[tuple[int, np.ndarray]]:
+    """Parse consecutive MessageIndex records: (channel id, (n, 2) uint64 [log_time, offset])."""
+    out = []
+    pos = 0
+    while pos < len(block):
+        opcode = block[pos]
+        (length,) = struct.unpack_from("<Q", block, pos + 1)
+        if opcode == _MESSAGE_INDEX_OPCODE:
+            channel_id, entries_len = struct.unpack_from("<HI", block, pos + 9)
+            entries = np.frombuffer(block, dtype="<u8", count=entries_len // 8, offset=pos + 15).reshape(-1, 2)
+            out.append((channel_id, entries))
+        pos += 9 + length
+    return out
+
+
+def _decompress(data: bytes, compression: str, size: int, path: Path) -> bytes:
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    raise InputError(f"unknown chunk compression {compression!r}", path)
