@@ -41,14 +41,15 @@ def homography_image_from_bev(
     of the camera.
     """
     if isinstance(P, np.ndarray):
-        return homography_image_from_bev(torch.from_numpy(P.astype(np.float64)), grid, camera_height, pitch).numpy()
-    like = {"dtype": P.dtype, "device": P.device}
-    R_cam_road = torch.as_tensor(rot_x(pitch), **like)
+        return _image_from_bev(torch.from_numpy(P.astype(np.float64)), grid, camera_height, pitch).numpy()
+    return _image_from_bev(P, grid, camera_height, pitch)
+
+
+def _image_from_bev(P: Tensor, grid: BEVGrid, camera_height: float, pitch: float) -> Tensor:
+    R_cam_road = P.new_tensor(rot_x(pitch))
     # The road point of BEV coordinates (col, row): x = x_min + cell col, y = camera_height, z = z_max - cell row.
-    G_road_bev = torch.tensor(
-        [[grid.cell, 0.0, grid.x_min], [0.0, 0.0, camera_height], [0.0, -grid.cell, grid.z_max]], **like
-    )
-    translation_column = P[..., :, 3:] @ torch.tensor([[0.0, 0.0, 1.0]], **like)
+    G_road_bev = P.new_tensor([[grid.cell, 0.0, grid.x_min], [0.0, 0.0, camera_height], [0.0, -grid.cell, grid.z_max]])
+    translation_column = P[..., :, 3:] @ P.new_tensor([[0.0, 0.0, 1.0]])
     return P[..., :, :3] @ R_cam_road @ G_road_bev + translation_column
 
 
@@ -79,7 +80,7 @@ def bev_sampling_grid(
     """
     # Pixel coordinates need float32 even under bf16 autocast: a bf16 u of 1000 is off by 4 pixels.
     with torch.autocast(P.device.type, enabled=False):
-        H = homography_image_from_bev(P.float(), grid, camera_height, pitch)
+        H = _image_from_bev(P.float(), grid, camera_height, pitch)
         rows = torch.arange(grid.rows, dtype=torch.float32, device=P.device) + 0.5
         cols = torch.arange(grid.cols, dtype=torch.float32, device=P.device) + 0.5
         r, c = torch.meshgrid(rows, cols, indexing="ij")

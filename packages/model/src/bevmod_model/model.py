@@ -279,6 +279,7 @@ class LiftSplat(nn.Module):
         super().__init__()
         self.grids, self.pitch = grids, pitch
         self.depth = nn.ModuleList(nn.Conv2d(w, bins, 1) for w in widths)
+        self.depths: Tensor
         far = 1.25 * math.hypot(grids[0].z_max, camera_height)
         self.register_buffer("depths", (torch.arange(bins) + 0.5) * (far / bins), persistent=False)
 

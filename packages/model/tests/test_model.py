@@ -1,0 +1,113 @@
+import json
+
+import pytest
+import torch
+
+from bevmod_core.errors import ConfigError
+from bevmod_core.grid import BEVGrid
+from bevmod_model import ModelConfig, build_model
+from bevmod_model.model import bev_grid_at_stride
+
+from .helpers import inputs, light_config, projection
+
+BEV_VIEWS = [("bev", "learned"), ("bev", "ipm"), ("bev", "lift")]
+HEADS = [*BEV_VIEWS, ("front", "none")]
+VARIANTS = [(motion, head, view) for motion in ("flow", "rgb_prev", "none") for head, view in HEADS]
+
+
+@pytest.mark.parametrize(("motion", "head", "view"), VARIANTS)
+def test_every_variant_gives_two_logits_on_its_output_grid(motion, head, view):
+    config = light_config(motion=motion, head=head, view_transform=view, input_size=(125, 61))
+    logits = build_model(config)(*inputs(config))
+    expected = (2, 2, 50, 24) if head == "bev" else (2, 2, 61, 125)
+    assert logits.shape == expected
+    assert torch.isfinite(logits).all()
+
+
+@pytest.mark.parametrize("size", [(832, 256), (1242, 375)])
+@pytest.mark.parametrize(("head", "view"), HEADS)
+def test_kitti_frame_sizes_decode_to_the_default_grid_or_the_frame(size, head, view):
+    config = light_config(head=head, view_transform=view, input_size=size, grid=BEVGrid())
+    with torch.no_grad():
+        logits = build_model(config).eval()(*inputs(config, batch=1))
+    assert logits.shape == ((1, 2, 200, 200) if head == "bev" else (1, 2, size[1], size[0]))
+
+
+@pytest.mark.parametrize(("head", "view"), HEADS)
+def test_gradients_reach_both_encoders(head, view):
+    config = light_config(head=head, view_transform=view)
+    model = build_model(config)
+    model(*inputs(config)).square().mean().backward()
+    for encoder in (model.rgb_encoder, model.motion_encoder):
+        assert encoder.conv1.weight.grad.abs().sum() > 0
+        assert encoder.layer4[1].conv2.weight.grad.abs().sum() > 0
+
+
+def test_lift_learns_its_depth_distributions():
+    config = light_config(view_transform="lift")
+    model = build_model(config)
+    model(*inputs(config)).square().mean().backward()
+    assert all(head.weight.grad.abs().sum() > 0 for head in model.view_transform.depth)
+
+
+@pytest.mark.parametrize(("view", "uses_P"), [("learned", False), ("ipm", True), ("lift", True)])
+def test_only_the_geometric_views_depend_on_the_calibration(view, uses_P):
+    config = light_config(view_transform=view)
+    model = build_model(config).eval()
+    rgb, motion, P = inputs(config, batch=1)
+    other_P = projection((100, 50))  # another focal length and centre
+    with torch.no_grad():
+        changed = not torch.equal(model(rgb, motion, P), model(rgb, motion, other_P))
+    assert changed == uses_P
+
+
+def test_bev_grid_at_a_stride_nests_the_grid_cells_from_the_far_left_corner():
+    coarse = bev_grid_at_stride(BEVGrid(), 32)
+    assert coarse.shape == (7, 7)
+    assert (coarse.x_min, coarse.z_max, coarse.cell) == (-25.0, 50.0, 8.0)
+    assert (coarse.x_max, coarse.z_min) == (31.0, -6.0)  # the excess, cropped by the decoder, is near and right
+
+
+def test_inputs_that_do_not_fit_the_network_are_refused_with_what_was_expected():
+    model = build_model(light_config(view_transform="ipm"))
+    rgb, motion, P = inputs(model.config)
+    with pytest.raises(ValueError, match=r"rgb must be \(B, 3, 64, 128\)"):
+        model(rgb[..., :100], motion, P)
+    with pytest.raises(ValueError, match="motion 'flow' must be"):
+        model(rgb, None, P)
+    with pytest.raises(ValueError, match="needs P"):
+        model(rgb, motion, None)
+    none = build_model(light_config(motion="none"))
+    with pytest.raises(ValueError, match="no motion input"):
+        none(rgb, motion)
+
+
+def test_config_survives_json_and_lists_become_tuples():
+    config = ModelConfig(motion="rgb_prev", view_transform="lift", input_size=(640, 192), grid=BEVGrid(cell=0.5))
+    again = ModelConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    assert again == config
+    assert isinstance(again.input_size, tuple)
+    assert ModelConfig(input_size=[832, 256]) == ModelConfig()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"motion": "depth"},
+        {"head": "side"},
+        {"head": "front"},  # the front head takes no view transform
+        {"view_transform": "none"},
+        {"input_size": (16, 16)},
+        {"camera_height": 0.0},
+        {"decoder_widths": (8, 8)},
+        {"lift_depth_bins": 1},
+    ],
+)
+def test_invalid_configs_are_config_errors(changes):
+    with pytest.raises(ConfigError):
+        ModelConfig(**changes)
+
+
+def test_unknown_config_keys_are_refused():
+    with pytest.raises(ConfigError, match="unknown model configuration keys"):
+        ModelConfig.from_dict({**ModelConfig().to_dict(), "dropout": 0.1})
