@@ -57,7 +57,10 @@ def test_params_name_the_preset_and_every_setting():
     medium = DISFlow("medium")
     assert medium.params["preset"] == "medium" and medium.params["patch_stride"] == 3
     assert DISFlow("medium", patch_stride=5).params["patch_stride"] == 5
-    assert FlowConfig(preset="medium", params={"patch_stride": 5}).make_backend().params == DISFlow("medium", patch_stride=5).params
+    assert (
+        FlowConfig(preset="medium", params={"patch_stride": 5}).make_backend().params
+        == DISFlow("medium", patch_stride=5).params
+    )
     assert FlowConfig().make_backend().params["preset"] == DISFlow.DEFAULT_PRESET
 
 
@@ -101,7 +104,9 @@ class _ConstantFlow:
 def test_a_registered_backend_is_used_by_name():
     register_backend("constant", _ConstantFlow, ("one",), "one")
     try:
-        flow = compute_flow(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), FlowConfig("constant", params={"u": 3.0}))
+        flow = compute_flow(
+            np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8, 3), np.uint8), FlowConfig("constant", params={"u": 3.0})
+        )
         assert (flow[..., 0] == 3).all() and (flow[..., 1] == 0).all()
     finally:
         del BACKENDS["constant"]

@@ -24,6 +24,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -33,6 +34,7 @@ import numpy as np
 from bevmod_core.atomic import atomic_path
 from bevmod_core.errors import InputError, StaleArtifactError
 from bevmod_core.flowcache import FlowCacheReader, FlowCacheWriter, flow_provenance
+from bevmod_core.labels import LabelsReader
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_flow.backends import FlowBackend, FlowConfig, flow_at_scale
 
@@ -136,10 +138,6 @@ def flow_cache(
     progress: Progress | None = None,
 ) -> FlowCacheSummary:
     """Compute (or finish) the flow cache ``out`` for every frame of a labels MCAP that has a predecessor."""
-    from functools import partial
-
-    from bevmod_core.labels import LabelsReader
-
     labels_mcap = Path(labels_mcap)
     if not labels_mcap.is_file():
         raise InputError("labels MCAP does not exist", labels_mcap, hint="make it with `bevmod label`")

@@ -1,0 +1,48 @@
+"""`bevmod flow LABELS_MCAP --out flow.h5`: optical flow of every labelled frame, cached in HDF5."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bevmod_cli.ui import RichProgress, out
+from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, flow_cache
+
+
+def flow(
+    labels_mcap: Annotated[Path, typer.Argument(help="The labels MCAP written by `bevmod label`.")],
+    out_path: Annotated[Path, typer.Option("--out", help="The flow cache (HDF5) to write or finish.")],
+    backend: Annotated[str, typer.Option("--backend", help=f"Flow method: {', '.join(BACKENDS)}.")] = DEFAULT_BACKEND,
+    preset: Annotated[
+        str | None,
+        typer.Option(
+            "--preset",
+            help="The backend's preset (default: its own): "
+            + "; ".join(f"{name}: {', '.join(e.presets)} (default {e.default_preset})" for name, e in BACKENDS.items())
+            + ".",
+        ),
+    ] = None,
+    scale: Annotated[
+        float, typer.Option("--scale", help="Compute at this fraction of the image size; u, v are in its pixels.")
+    ] = 1.0,
+    workers: Annotated[int, typer.Option("--workers", help="Processes computing flow (default: CPU count).")] = 0,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace a cache made with other settings or from other labels.")
+    ] = False,
+) -> None:
+    """Compute the flow from frame t-1 to t of every labelled frame and cache it; a rerun finishes or skips the work."""
+    config = FlowConfig(backend=backend, preset=preset, scale=scale)
+    with RichProgress() as progress:
+        summary = flow_cache(labels_mcap, out_path, config, workers=workers or None, force=force, progress=progress)
+    if not summary.computed:
+        out.print(f"{summary.out} is up to date: {summary.frames} frames of {summary.drives} drives", highlight=False)
+        return
+    reused = f", {summary.reused} reused from an interrupted run" if summary.reused else ""
+    out.print(
+        f"wrote {summary.out}: {summary.frames} frames of {summary.drives} drives ({summary.computed} computed{reused}), "
+        f"{summary.backend} {summary.preset} at scale {summary.scale:g}, {summary.size_bytes / 2**20:.1f} MiB, "
+        f"{summary.seconds:.1f} s, {summary.frames_per_second:.1f} frames/s on {summary.workers} workers",
+        highlight=False,
+    )
