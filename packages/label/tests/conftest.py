@@ -25,7 +25,14 @@ def copy_sample(kitti_sample: Path, target: Path, drive_numbers: tuple[str, ...]
 
 @pytest.fixture
 def sample_copy(kitti_sample: Path, tmp_path: Path) -> Path:
+    """A writable KITTI root holding the real drive."""
     return copy_sample(kitti_sample, tmp_path / "kitti")
+
+
+@pytest.fixture
+def two_drives(kitti_sample: Path, tmp_path: Path) -> Path:
+    """A writable KITTI root holding the real drive twice, as drives 0001 and 0002."""
+    return copy_sample(kitti_sample, tmp_path / "kitti", ("0001", "0002"))
 
 
 @pytest.fixture(scope="session")
