@@ -37,12 +37,16 @@ def flow(
     with RichProgress() as progress:
         summary = flow_cache(labels_mcap, out_path, config, workers=workers or None, force=force, progress=progress)
     if not summary.computed:
-        out.print(f"{summary.out} is up to date: {summary.frames} frames of {summary.drives} drives", highlight=False)
+        out.print(f"{summary.out} is up to date: {summary.frames} frames of {_drives(summary.drives)}", highlight=False)
         return
     reused = f", {summary.reused} reused from an interrupted run" if summary.reused else ""
     out.print(
-        f"wrote {summary.out}: {summary.frames} frames of {summary.drives} drives ({summary.computed} computed{reused}), "
+        f"wrote {summary.out}: {summary.frames} frames of {_drives(summary.drives)} ({summary.computed} computed{reused}), "
         f"{summary.backend} {summary.preset} at scale {summary.scale:g}, {summary.size_bytes / 2**20:.1f} MiB, "
         f"{summary.seconds:.1f} s, {summary.frames_per_second:.1f} frames/s on {summary.workers} workers",
         highlight=False,
     )
+
+
+def _drives(count: int) -> str:
+    return f"{count} drive" if count == 1 else f"{count} drives"
