@@ -1,0 +1,33 @@
+"""`bevmod label`: the real sample end to end through the command, and a bad drive's one-line error."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+
+
+def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_label_the_real_sample(kitti_sample, tmp_path):
+    out = tmp_path / "x.mcap"
+    result = bevmod("label", str(kitti_sample), "--out", str(out), "--workers", "1")
+    assert result.returncode == 0, result.stderr
+    assert f"wrote {out}: 1 drives, 108 frames (6 with images)" in result.stdout
+    assert "Cyclist" in result.stdout and "Moving" in result.stdout  # the statistics table
+    assert "2011_09_26_drive_0001_sync" in result.stderr  # the drive's progress bar
+    info = bevmod("info", str(out))
+    assert info.returncode == 0 and "bevmod.dataset" in info.stdout
+
+
+def test_a_drive_without_tracklets_is_one_line_and_exit_1(kitti_sample, tmp_path):
+    root = tmp_path / "kitti"
+    shutil.copytree(kitti_sample, root)
+    (root / "2011_09_26" / "2011_09_26_drive_0001_sync" / "tracklet_labels.xml").unlink()
+    result = bevmod("label", str(root), "--out", str(tmp_path / "x.mcap"))
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "no tracklet_labels.xml" in lines[0]
+    assert not (tmp_path / "x.mcap").exists()
