@@ -17,7 +17,9 @@ from bevmod_label.stats import format_table
 def label(
     kitti_root: Annotated[Path, typer.Argument(help="KITTI raw root: <root>/<date>/<date>_drive_<NNNN>_sync/.")],
     out_path: Annotated[Path, typer.Option("--out", help="The labels MCAP to write.")],
-    drives: Annotated[str, typer.Option("--drives", help="Glob on drive folder names, e.g. '*_drive_000?_sync'.")] = "*",
+    drives: Annotated[
+        str, typer.Option("--drives", help="Glob on drive folder names, e.g. '*_drive_000?_sync'.")
+    ] = "*",
     overrides: Annotated[
         Path | None, typer.Option("--overrides", help="YAML or JSON file of per-track moving/static overrides.")
     ] = None,
