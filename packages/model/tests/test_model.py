@@ -43,6 +43,20 @@ def test_gradients_reach_both_encoders(head, view):
         assert encoder.layer4[1].conv2.weight.grad.abs().sum() > 0
 
 
+@pytest.mark.parametrize(("head", "view"), HEADS)
+def test_bf16_autocast_and_channels_last_agree_with_fp32(head, view):
+    # The GPU benchmark's path; here on the CPU, as this machine has no GPU.
+    config = light_config(head=head, view_transform=view)
+    model = build_model(config).eval()
+    batch = inputs(config)
+    with torch.inference_mode():
+        reference = model(*batch)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            fast = model.to(memory_format=torch.channels_last)(*batch)
+    assert fast.dtype == torch.bfloat16
+    assert (fast.float() - reference).abs().max() < 0.05 * reference.abs().max()
+
+
 def test_lift_learns_its_depth_distributions():
     config = light_config(view_transform="lift")
     model = build_model(config)

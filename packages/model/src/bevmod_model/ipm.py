@@ -111,8 +111,10 @@ def warp_to_bev(
     "nearest" for label maps.
     """
     h, w = image.shape[-2:]
-    sampling = bev_sampling_grid(P, grid, (w, h), camera_height, pitch).to(image.dtype)
-    return F.grid_sample(image, sampling, mode=mode, padding_mode="zeros", align_corners=False)
+    sampling = bev_sampling_grid(P, grid, (w, h), camera_height, pitch)
+    # Sample in float32 at least: a bf16 grid coordinate is off by pixels at the image's far edge.
+    dtype = torch.promote_types(image.dtype, torch.float32)
+    return F.grid_sample(image.to(dtype), sampling.to(dtype), mode=mode, padding_mode="zeros", align_corners=False)
 
 
 def project_front_to_bev(
