@@ -110,3 +110,19 @@ def test_a_registered_backend_is_used_by_name():
         assert (flow[..., 0] == 3).all() and (flow[..., 1] == 0).all()
     finally:
         del BACKENDS["constant"]
+
+
+@pytest.mark.parametrize("backend", sorted(BACKENDS))
+def test_the_result_does_not_depend_on_opencv_threads(backend):
+    texture = SlidingTexture(size=(320, 96))
+    drive = texture.frames[0].drive
+    pair = texture.image(drive, 1), texture.image(drive, 2)
+    threads = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(1)
+        single = compute_flow(*pair, FlowConfig(backend=backend))
+        cv2.setNumThreads(4)
+        several = compute_flow(*pair, FlowConfig(backend=backend))
+    finally:
+        cv2.setNumThreads(threads)
+    np.testing.assert_array_equal(single, several)

@@ -106,11 +106,11 @@ class DISFlow:
         dis.setVariationalRefinementGamma(float(p["variational_refinement_gamma"]))
         dis.setUseMeanNormalization(bool(p["use_mean_normalization"]))
         dis.setUseSpatialPropagation(bool(p["use_spatial_propagation"]))
-        self._dis = dis
+        self.opencv = dis  # the configured cv2.DISOpticalFlow, for timing the bare call
 
     def __call__(self, prev_rgb: np.ndarray, next_rgb: np.ndarray) -> np.ndarray:
         _check_pair(prev_rgb, next_rgb)
-        return self._dis.calc(_gray(prev_rgb), _gray(next_rgb), None)
+        return self.opencv.calc(_gray(prev_rgb), _gray(next_rgb), None)
 
 
 class FarnebackFlow:
