@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812 (PyTorch's own convention)
 
 ENET_C = 1.02
 
@@ -51,6 +51,8 @@ class WeightedBCE(torch.nn.Module):
 
     def __init__(self, weights: ChannelWeights):
         super().__init__()
+        self.positive: torch.Tensor
+        self.negative: torch.Tensor
         self.register_buffer("positive", torch.tensor(weights.positive, dtype=torch.float32).view(1, -1, 1, 1))
         self.register_buffer("negative", torch.tensor(weights.negative, dtype=torch.float32).view(1, -1, 1, 1))
 

@@ -44,7 +44,13 @@ class Ranger(Optimizer):
         if not eps > 0:
             raise ValueError(f"eps must be > 0, got {eps}")
         defaults = dict(
-            lr=lr, alpha=alpha, k=k, rectify_threshold=rectify_threshold, betas=betas, eps=eps, weight_decay=weight_decay
+            lr=lr,
+            alpha=alpha,
+            k=k,
+            rectify_threshold=rectify_threshold,
+            betas=betas,
+            eps=eps,
+            weight_decay=weight_decay,
         )
         super().__init__(params, defaults)
 

@@ -1,0 +1,162 @@
+"""`TrainConfig`: everything that decides a training run, frozen, stored in the run and in its checkpoints.
+
+Two presets (`preset`):
+
+- ``paper``: the paper's "Experimental Setup" — ResNet18 encoders at
+  torchvision's width, the model package's default input (832x256) and the
+  labels' default grid (0.25 m cells, 0-50 m forward, ±25 m lateral), batch 16,
+  Ranger, weighted BCE, 60 epochs.
+- ``tiny``: a run of minutes on 2 CPU cores, for the demo and the tests —
+  320x96 input, 0.5 m cells, encoders and decoder at half and quarter width,
+  batch 8, 12 epochs.
+
+A variant (`VARIANTS`) picks the model's motion input, head and view transform
+on top of a preset.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from bevmod_core.errors import ConfigError
+from bevmod_core.grid import BEVGrid
+from bevmod_model import ModelConfig
+
+# name -> (motion input, head, view transform) of the model package's ModelConfig
+VARIANTS: dict[str, dict[str, str]] = {
+    "flow": {"motion": "flow", "head": "bev", "view_transform": "learned"},  # the paper's RGB + flow, end to end
+    "rgb_prev": {"motion": "rgb_prev", "head": "bev", "view_transform": "learned"},  # the paper's RGB + RGB(prev)
+    "rgb": {"motion": "none", "head": "bev", "view_transform": "learned"},  # no motion input: an ablation
+    "front": {"motion": "flow", "head": "front", "view_transform": "none"},  # front view, projected by IPM in eval
+    "ipm": {"motion": "flow", "head": "bev", "view_transform": "ipm"},  # feature maps projected by flat-ground IPM
+    "lift": {"motion": "flow", "head": "bev", "view_transform": "lift"},  # lift-splat with per-pixel depth
+}
+CLASS_SETS = ("vehicles", "all")
+OPTIMIZERS = ("ranger", "adamw")
+SCHEDULES = ("flat_cos", "cosine", "constant")
+DEVICES = ("auto", "cpu", "cuda")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "paper"  # the preset it started from, for the record
+    variant: str = "flow"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    epochs: int = 60
+    batch_size: int = 16  # over all processes; each of N DDP processes takes batch_size / N
+    optimizer: str = "ranger"
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    schedule: str = "flat_cos"
+    warmup_epochs: float = 0.0  # schedule "cosine" only
+    min_lr_factor: float = 0.01  # the schedule's floor, as a fraction of lr
+    grad_clip_norm: float = 1.0  # on the global gradient norm; 0 turns clipping off
+    amp: bool = True  # mixed precision on CUDA (bf16 where supported, else fp16 with loss scaling); ignored on CPU
+    classes: str = "vehicles"  # "vehicles" (Car, Van, Truck; the paper's choice) or "all" labelled classes
+    val_drives: tuple[
+        str, ...
+    ] = ()  # drive names or globs held out for validation; () with no split file: the last drive
+    split_file: str | None = None  # JSON {"train": [...], "val": [...]} of drive names or globs
+    flip_probability: float = 0.5  # horizontal flip about the principal point (see README, "Augmentation")
+    jitter: float = 0.2  # photometric: brightness, contrast and saturation factors in [1 - jitter, 1 + jitter]
+    seed: int = 0
+    workers: int = 2  # data-loader worker processes per training process; changes speed, not results
+    device: str = "auto"
+    pretrained: str | None = None  # a torchvision resnet18 state-dict file; None trains from scratch
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "val_drives", tuple(self.val_drives))
+        choices = {
+            "variant": VARIANTS,
+            "classes": CLASS_SETS,
+            "optimizer": OPTIMIZERS,
+            "schedule": SCHEDULES,
+            "device": DEVICES,
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(f"{name} {getattr(self, name)!r} is not one of {', '.join(allowed)}")
+        if {k: getattr(self.model, k) for k in VARIANTS[self.variant]} != VARIANTS[self.variant]:
+            raise ConfigError(f"the model configuration is not variant {self.variant!r} ({VARIANTS[self.variant]})")
+        if self.epochs < 1 or self.batch_size < 1 or self.workers < 0 or self.seed < 0:
+            raise ConfigError(
+                f"need epochs >= 1, batch size >= 1, workers >= 0, seed >= 0; got {self.epochs}, "
+                f"{self.batch_size}, {self.workers}, {self.seed}"
+            )
+        if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip_norm >= 0 and 0 <= self.min_lr_factor <= 1):
+            raise ConfigError(
+                f"need lr > 0, weight decay >= 0, grad clip >= 0, 0 <= min lr factor <= 1; got {self.lr}, "
+                f"{self.weight_decay}, {self.grad_clip_norm}, {self.min_lr_factor}"
+            )
+        if not (0 <= self.flip_probability <= 1 and 0 <= self.jitter < 1 and self.warmup_epochs >= 0):
+            raise ConfigError(
+                f"need 0 <= flip probability <= 1, 0 <= jitter < 1, warmup >= 0; got {self.flip_probability}, "
+                f"{self.jitter}, {self.warmup_epochs}"
+            )
+        grid = self.model.grid
+        if self.flip_probability > 0 and abs(grid.x_min + grid.x_max) > 1e-9:
+            raise ConfigError(
+                f"a horizontal flip mirrors the BEV grid about x = 0, and this grid spans x {grid.x_min}..{grid.x_max} m",
+                hint="use a grid symmetric about the camera or flip probability 0",
+            )
+        if self.val_drives and self.split_file:
+            raise ConfigError("give validation drives or a split file, not both")
+
+    def with_changes(self, **changes: Any) -> TrainConfig:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = {f.name: getattr(self, f.name) for f in fields(self)}
+        data.update(model=self.model.to_dict(), val_drives=list(self.val_drives))
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(
+                f"unknown training configuration keys {unknown}", hint=f"known: {', '.join(sorted(known))}"
+            )
+        values = dict(data)
+        if "model" in values:
+            values["model"] = ModelConfig.from_dict(values["model"])
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"invalid training configuration: {exc}") from None
+
+
+def _paper_model(variant: str) -> ModelConfig:
+    return ModelConfig(**VARIANTS[variant])
+
+
+def _tiny_model(variant: str) -> ModelConfig:
+    return ModelConfig(
+        **VARIANTS[variant],
+        input_size=(320, 96),
+        grid=BEVGrid(cell=0.5),
+        encoder_width=32,
+        decoder_widths=(128, 64, 32, 16, 16),
+        lift_depth_bins=16,
+    )
+
+
+PRESETS = ("paper", "tiny")
+
+
+def preset(name: str, variant: str = "flow", **overrides: Any) -> TrainConfig:
+    """The named preset for ``variant``, with ``overrides`` (TrainConfig fields) applied."""
+    if name not in PRESETS:
+        raise ConfigError(f"preset {name!r} is not one of {', '.join(PRESETS)}")
+    if variant not in VARIANTS:
+        raise ConfigError(f"variant {variant!r} is not one of {', '.join(VARIANTS)}")
+    if name == "paper":
+        base = TrainConfig(preset="paper", variant=variant, model=_paper_model(variant))
+    else:
+        base = TrainConfig(
+            preset="tiny", variant=variant, model=_tiny_model(variant), epochs=12, batch_size=8, lr=2e-3, workers=1
+        )
+    return base.with_changes(**overrides)

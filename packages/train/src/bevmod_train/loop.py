@@ -1,0 +1,159 @@
+"""The training loop: epochs of optimiser steps, a validation pass after each, checkpoints from rank 0."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader
+
+from bevmod_core.progress import Progress
+from bevmod_model import BEVModNet, save_checkpoint
+from bevmod_train.config import TrainConfig
+from bevmod_train.distributed import Processes, sum_over_processes
+from bevmod_train.loss import WeightedBCE
+from bevmod_train.metrics import IoUCounter
+from bevmod_train.progress import show_status
+from bevmod_train.records import write_metrics
+from bevmod_train.sampler import EpochSampler
+from bevmod_train.state import random_states, save_state
+
+
+@dataclass
+class Parts:
+    """Everything the loop works with, built by `bevmod_train.run.train`."""
+
+    config: TrainConfig
+    net: BEVModNet  # the network itself; `model` is it, or its DDP wrapper
+    model: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    scaler: torch.amp.GradScaler
+    criterion: WeightedBCE
+    sampler: EpochSampler
+    train_loader: DataLoader
+    val_loader: DataLoader
+    processes: Processes
+    amp_dtype: torch.dtype | None
+    run_dir: Path
+    checkpoint_extra: dict[str, Any]
+    log: Callable[[str], None]
+    progress: Progress
+    history: list[dict[str, Any]] = field(default_factory=list)
+    best: dict[str, Any] = field(default_factory=lambda: {"epoch": None, "val_moving_iou": -1.0})
+
+
+def fit(p: Parts, start_epoch: int) -> str:
+    """Train epochs ``start_epoch`` .. ``config.epochs - 1``; returns "completed" or why it stopped."""
+    device, world = p.processes.device, p.processes.world
+    for epoch in range(start_epoch, p.config.epochs):
+        p.sampler.set_epoch(epoch)
+        key, started, loss_sum, steps = f"epoch {epoch + 1}", time.perf_counter(), 0.0, len(p.train_loader)
+        p.progress.start(key, f"epoch {epoch + 1}/{p.config.epochs}", steps)
+        for step, batch in enumerate(p.train_loader):
+            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            with autocast(device, p.amp_dtype):
+                loss = p.criterion(p.model(batch["rgb"], batch.get("motion"), batch["P"]), batch["target"])
+            # Every process sees the mean loss, so all stop together on a non-finite one, before backward.
+            mean_loss = loss.detach().clone()
+            sum_over_processes([mean_loss], p.processes)
+            value = mean_loss.item() / world
+            if not math.isfinite(value):
+                return stop(p, f"non-finite training loss ({value}) at epoch {epoch + 1} step {step + 1}")
+            p.optimizer.zero_grad(set_to_none=True)
+            p.scaler.scale(loss).backward()
+            if p.config.grad_clip_norm > 0:
+                p.scaler.unscale_(p.optimizer)  # clip the true gradients, not the scaled ones
+                torch.nn.utils.clip_grad_norm_(p.model.parameters(), p.config.grad_clip_norm)
+            p.scaler.step(p.optimizer)
+            p.scaler.update()
+            p.scheduler.step()
+            loss_sum += value
+            seconds = time.perf_counter() - started
+            samples_per_s = (step + 1) * batch["rgb"].shape[0] * world / seconds
+            p.progress.advance(key)
+            show_status(p.progress, key, f"loss {value:.4f}  {samples_per_s:.1f} samples/s")
+        val = evaluate(p)
+        if not math.isfinite(val.loss()):
+            return stop(p, f"non-finite validation loss after epoch {epoch + 1}")
+        moving_iou, static_iou = val.iou()
+        p.history.append(
+            {
+                "epoch": epoch + 1,
+                "train_loss": loss_sum / steps,
+                "val_loss": val.loss(),
+                "val_moving_iou": moving_iou,
+                "val_static_iou": static_iou,
+                "lr": p.scheduler.get_last_lr()[0],
+                "samples_per_s": samples_per_s,
+                "seconds": time.perf_counter() - started,
+            }
+        )
+        p.log(
+            f"epoch {epoch + 1}/{p.config.epochs}: train loss {loss_sum / steps:.4f}, val loss {val.loss():.4f}, "
+            f"val moving IoU {moving_iou:.3f}, static IoU {static_iou:.3f}, {samples_per_s:.1f} samples/s"
+        )
+        if p.processes.is_main:
+            save_epoch(p, epoch + 1, improved=moving_iou > p.best["val_moving_iou"])
+    return "completed"
+
+
+def autocast(device: torch.device, dtype: torch.dtype | None) -> contextlib.AbstractContextManager:
+    return torch.autocast(device.type, dtype=dtype) if dtype is not None else contextlib.nullcontext()
+
+
+@torch.no_grad()
+def evaluate(p: Parts) -> IoUCounter:
+    """Loss and IoU over the validation split; each process scores its share, the counts are summed."""
+    if p.processes.world > 1:  # the same BatchNorm statistics everywhere: rank 0's, as in its checkpoint
+        for buffer in p.net.buffers():
+            dist.broadcast(buffer, src=0)
+    p.net.eval()
+    counter = IoUCounter(2, p.processes.device)
+    for batch in p.val_loader:
+        batch = {k: v.to(p.processes.device, non_blocking=True) for k, v in batch.items()}
+        with autocast(p.processes.device, p.amp_dtype):
+            logits = p.net(batch["rgb"], batch.get("motion"), batch["P"])
+        counter.update(logits, batch["target"], p.criterion(logits, batch["target"]))
+    p.net.train()
+    sum_over_processes(counter.tensors(), p.processes)
+    return counter
+
+
+def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
+    """last.pt, best.pt when validation moving IoU improved, then the resumable state.pt and the metrics."""
+    metrics = p.history[-1]
+    if improved:
+        p.best = {"epoch": epochs_done, "val_moving_iou": metrics["val_moving_iou"]}
+    extra = {**p.checkpoint_extra, "epoch": epochs_done, "metrics": metrics, "best": p.best}
+    save_checkpoint(p.run_dir / "last.pt", p.net, p.config.model, extra)
+    if improved:
+        save_checkpoint(p.run_dir / "best.pt", p.net, p.config.model, extra)
+    save_state(
+        p.run_dir / "state.pt",
+        {
+            "epochs_done": epochs_done,
+            "model": p.net.state_dict(),
+            "optimizer": p.optimizer.state_dict(),
+            "scheduler": p.scheduler.state_dict(),
+            "scaler": p.scaler.state_dict(),
+            "random": random_states(),
+            "best": p.best,
+            "history": p.history,
+        },
+    )
+    write_metrics(p.run_dir, p.history)
+
+
+def stop(p: Parts, reason: str) -> str:
+    done = p.history[-1]["epoch"] if p.history else 0
+    kept = f"the last good checkpoint is last.pt (epoch {done})" if done else "no checkpoint was written"
+    p.log(f"stopped: {reason}; {kept}")
+    return f"stopped: {reason}"

@@ -1,0 +1,315 @@
+"""`train`: one training run from a labels MCAP and its flow cache into a run folder.
+
+The run folder::
+
+    run.json       the configuration, inputs (paths and artifact ids), split, loss weights, initialisation, provenance
+    log.txt        the run's log
+    last.pt        model checkpoint after the latest epoch (bevmod_model format: loads with load_checkpoint)
+    best.pt        model checkpoint of the epoch with the best validation moving IoU
+    state.pt       everything --resume needs (bevmod_train.state)
+    metrics.jsonl  one JSON object per epoch; metrics.csv the same as a table
+    curves.png     loss and IoU per epoch
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader, Subset
+
+from bevmod_core.atomic import atomic_path
+from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
+from bevmod_core.flowcache import FlowCacheReader
+from bevmod_core.kitti import VEHICLE_CLASSES
+from bevmod_core.labels import LabelsReader
+from bevmod_core.progress import NullProgress, Progress
+from bevmod_core.provenance import make_provenance, sha256_file
+from bevmod_model import OUTPUT_CHANNELS, build_model, load_imagenet
+from bevmod_train import distributed
+from bevmod_train.config import TrainConfig
+from bevmod_train.data import (
+    FrameDataset,
+    check_front_view_classes,
+    check_pair,
+    positive_fractions,
+    split_drives,
+    usable_samples,
+)
+from bevmod_train.loop import Parts, fit
+from bevmod_train.loss import ChannelWeights, WeightedBCE
+from bevmod_train.optim import build_optimizer, build_scheduler
+from bevmod_train.records import RunLog, write_curves, write_metrics
+from bevmod_train.sampler import EpochSampler
+from bevmod_train.state import load_state, restore_random_states
+
+RUN_FORMAT = "bevmod.train-run/1"
+RESUMABLE_CHANGES = ("workers", "device")  # change speed, not results
+
+
+def train(
+    labels_path: str | Path,
+    flow_path: str | Path,
+    out_dir: str | Path,
+    config: TrainConfig,
+    progress: Progress | None = None,
+    resume: bool = False,
+) -> dict[str, Any]:
+    """Train ``config`` on the labels and flow cache into ``out_dir``; with ``resume``, continue the run there.
+
+    Launched by ``torchrun`` it trains with DDP, one process per device, rank 0
+    writing the run. Returns the summary (also the last line of ``log.txt``).
+    """
+    processes = distributed.start(config.device)
+    try:
+        with LabelsReader(Path(labels_path)) as labels, FlowCacheReader(Path(flow_path)) as flow:
+            return _train(labels, flow, Path(out_dir), config, progress or NullProgress(), resume, processes)
+    finally:
+        distributed.stop(processes)
+
+
+def load_run_config(run_dir: str | Path) -> TrainConfig:
+    """The configuration a run was started with (what ``--resume`` continues)."""
+    return TrainConfig.from_dict(_read_run(Path(run_dir))["config"])
+
+
+def _train(
+    labels: LabelsReader,
+    flow: FlowCacheReader,
+    run_dir: Path,
+    config: TrainConfig,
+    progress: Progress,
+    resume: bool,
+    processes: distributed.Processes,
+) -> dict[str, Any]:
+    check_pair(labels, flow)
+    check_front_view_classes(labels, config)
+    inputs = {
+        "labels": {"path": str(labels.path), "artifact_id": labels.artifact_id},
+        "flow": {"path": str(flow.path), "artifact_id": flow.artifact_id},
+        "pretrained": None
+        if config.pretrained is None
+        else {"path": config.pretrained, "sha256": sha256_file(Path(config.pretrained))},
+    }
+    stored = _check_resume(run_dir, config, inputs) if resume else None
+    if not resume and processes.is_main:
+        _check_fresh(run_dir)
+    if processes.world > 1 and config.batch_size % processes.world:
+        raise ConfigError(f"batch size {config.batch_size} does not split evenly over {processes.world} processes")
+    batch = config.batch_size // processes.world
+
+    # Samples, split by drive, and the datasets.
+    samples = usable_samples(labels, flow)
+    if not samples:
+        raise InputError("no frame has an image, a predecessor and cached flow", labels.path)
+    train_drives, val_drives = split_drives(sorted({s.drive for s in samples}), config)
+    train_set = FrameDataset(labels, flow, [s for s in samples if s.drive in train_drives], config, augment=True)
+    val_set = FrameDataset(labels, flow, [s for s in samples if s.drive in val_drives], config, augment=False)
+    if len(train_set) < config.batch_size:
+        raise ConfigError(f"{len(train_set)} training samples make no full batch of {config.batch_size}")
+    fractions = tuple(stored["loss_weights_from"]) if stored else positive_fractions(train_set)
+    weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
+
+    # The network, on every process from the same seed; ImageNet weights only when given.
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    random.seed(config.seed)
+    net = build_model(config.model)
+    if config.pretrained and not resume:
+        load_imagenet(net, config.pretrained)
+    net.to(processes.device)
+    model = net if processes.world == 1 else DistributedDataParallel(net, device_ids=_device_ids(processes))
+    sampler = EpochSampler(train_set, processes.rank, processes.world, config.seed)
+    steps_per_epoch = len(sampler) // batch
+    optimizer = build_optimizer(list(model.parameters()), config)
+    scheduler = build_scheduler(optimizer, config, steps_per_epoch)
+    amp_dtype = _amp_dtype(config, processes.device)
+    scaler = torch.amp.GradScaler(processes.device.type, enabled=amp_dtype == torch.float16)
+
+    log = RunLog(run_dir / "log.txt", progress.log) if processes.is_main else (lambda message: None)
+    provenance = make_provenance("train", config.to_dict(), inputs)
+    run = {
+        "format": RUN_FORMAT,
+        "config": config.to_dict(),
+        "inputs": inputs,
+        "split": {"train": train_drives, "val": val_drives},
+        "samples": {"train": len(train_set), "val": len(val_set)},
+        "loss_weights_from": list(fractions),
+        "loss_weights": weights.to_dict(),
+        "initialisation": _initialisation(config),
+        "processes": processes.world,
+        "device": str(processes.device),
+        "provenance": provenance,
+    }
+    parts = Parts(
+        config=config,
+        net=net,
+        model=model,
+        optimizer=optimizer,
+        scheduler=scheduler,
+        scaler=scaler,
+        criterion=WeightedBCE(weights).to(processes.device),
+        sampler=sampler,
+        train_loader=_loader(train_set, batch, config.workers, processes, sampler=sampler),
+        val_loader=_loader(
+            Subset(val_set, range(processes.rank, len(val_set), processes.world)), batch, config.workers, processes
+        ),
+        processes=processes,
+        amp_dtype=amp_dtype,
+        run_dir=run_dir,
+        checkpoint_extra={
+            "train_config": config.to_dict(),
+            "inputs": inputs,
+            "split": run["split"],
+            "loss_weights": weights.to_dict(),
+            "provenance": provenance,
+        },
+        log=log,
+        progress=progress if processes.is_main else NullProgress(),
+    )
+
+    start_epoch = 0
+    if resume:
+        state = load_state(run_dir / "state.pt")
+        net.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        scaler.load_state_dict(state["scaler"])
+        restore_random_states(state["random"])
+        parts.history, parts.best, start_epoch = state["history"], state["best"], state["epochs_done"]
+        log(f"resumed {run_dir} after epoch {start_epoch} of {config.epochs}")
+    elif processes.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with atomic_path(run_dir / "run.json") as tmp:
+            tmp.write_text(json.dumps(run, indent=2))
+        _log_setup(log, run, config, labels, processes)
+
+    status = fit(parts, start_epoch)
+    summary = {
+        "status": status,
+        "run": str(run_dir),
+        "epochs_done": parts.history[-1]["epoch"] if parts.history else 0,
+        "best": parts.best,
+        "last": parts.history[-1] if parts.history else None,
+        "samples": run["samples"],
+        "split": run["split"],
+        "initialisation": run["initialisation"],
+        "processes": processes.world,
+        "device": str(processes.device),
+    }
+    if processes.is_main and parts.history:
+        write_metrics(run_dir, parts.history)
+        write_curves(run_dir, parts.history)
+        log(f"summary: {json.dumps(summary)}")
+    return summary
+
+
+def _read_run(run_dir: Path) -> dict[str, Any]:
+    path = run_dir / "run.json"
+    try:
+        run = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError("not a training run (no run.json)", run_dir) from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"run.json is not JSON ({exc})", run_dir) from None
+    if run.get("format") != RUN_FORMAT:
+        raise InputError(f"not a bevmod training run (format {run.get('format')!r}, expected {RUN_FORMAT!r})", path)
+    return run
+
+
+def _check_fresh(run_dir: Path) -> None:
+    if (run_dir / "run.json").exists():
+        raise ConfigError(
+            "the output folder already holds a run",
+            run_dir,
+            hint=f"continue it with --resume {run_dir}, or choose another --out",
+        )
+
+
+def _check_resume(run_dir: Path, config: TrainConfig, inputs: dict[str, Any]) -> dict[str, Any]:
+    run = _read_run(run_dir)
+    stored = TrainConfig.from_dict(run["config"])
+    kept = config.with_changes(**{name: getattr(stored, name) for name in RESUMABLE_CHANGES})
+    if kept != stored:
+        changed = [name for name in stored.to_dict() if kept.to_dict()[name] != stored.to_dict()[name]]
+        raise ConfigError(
+            f"a resumed run keeps its configuration; changed: {', '.join(changed)}",
+            run_dir,
+            hint=f"only {', '.join(RESUMABLE_CHANGES)} may change",
+        )
+    for name in ("labels", "flow"):
+        if run["inputs"][name]["artifact_id"] != inputs[name]["artifact_id"]:
+            raise StaleArtifactError(
+                f"the run was trained on {name} {run['inputs'][name]['artifact_id']} "
+                f"({run['inputs'][name]['path']}), not on this file ({inputs[name]['artifact_id']})",
+                inputs[name]["path"],
+            )
+    return run
+
+
+def _initialisation(config: TrainConfig) -> str:
+    if config.pretrained:
+        return f"from ImageNet: both encoders from the torchvision resnet18 weights {config.pretrained}"
+    return "from scratch: random weights, no --pretrained file (the paper starts from ImageNet)"
+
+
+def _log_setup(
+    log: Any, run: dict[str, Any], config: TrainConfig, labels: LabelsReader, processes: distributed.Processes
+) -> None:
+    model, grid = config.model, config.model.grid
+    log(
+        f"bevmod train: preset {config.preset}, variant {config.variant}, {config.epochs} epochs, batch "
+        f"{config.batch_size} over {processes.world} process(es) on {processes.device}, {config.optimizer} "
+        f"lr {config.lr} ({config.schedule})"
+    )
+    log(f"initialised {run['initialisation']}")
+    classes = ", ".join(VEHICLE_CLASSES) if config.classes == "vehicles" else "all labelled classes"
+    log(
+        f"data: {run['samples']['train']} training samples (drives {', '.join(run['split']['train'])}), "
+        f"{run['samples']['val']} validation samples (drives {', '.join(run['split']['val'])}); classes: {classes}"
+    )
+    if model.head == "front":
+        log(f"targets: front-view label maps resized to the input size {model.input_size[0]}x{model.input_size[1]}")
+    else:
+        how = "as they are" if labels.grid == grid else "resampled by majority of area"
+        log(
+            f"targets: labels' BEV grid ({labels.grid.cell} m cells, {labels.grid.rows}x{labels.grid.cols}) {how} "
+            f"onto the model's ({grid.cell} m cells, {grid.rows}x{grid.cols})"
+        )
+    log(
+        "loss weights (ENet's 1/ln(1.02 + p)): "
+        + "; ".join(
+            f"{name} p={w['positive_fraction']:.4f} positive {w['positive_weight']:.2f} negative {w['negative_weight']:.2f}"
+            for name, w in run["loss_weights"].items()
+        )
+    )
+
+
+def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
+    if not config.amp or device.type != "cuda":
+        return None
+    return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+
+
+def _device_ids(processes: distributed.Processes) -> list[int] | None:
+    return [processes.device.index] if processes.device.type == "cuda" else None
+
+
+def _loader(
+    dataset: Any, batch: int, workers: int, processes: distributed.Processes, sampler: EpochSampler | None = None
+) -> DataLoader:
+    return DataLoader(
+        dataset,
+        batch_size=batch,
+        sampler=sampler,
+        shuffle=False,
+        drop_last=sampler is not None,
+        num_workers=workers,
+        persistent_workers=workers > 0,
+        pin_memory=processes.device.type == "cuda",
+    )
