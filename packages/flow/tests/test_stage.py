@@ -17,7 +17,7 @@ import pytest
 from flow_frames import SlidingTexture
 
 from bevmod_core.errors import InputError, StaleArtifactError
-from bevmod_core.flowcache import FlowCacheReader
+from bevmod_core.flowcache import FlowCacheReader, FlowCacheWriter
 from bevmod_flow import FlowConfig, compute_flow, flow_cache_from
 from bevmod_flow.stage import flow_frames, plan_segments
 
@@ -200,6 +200,11 @@ def test_damaged_working_files_are_detected_and_recomputed(tmp_path):
     (parts / "part-0001-0000000029-0000000030.h5").write_bytes(os.urandom(4096))
     (parts / ".part-0000-0000000001-0000000002.h5.123.partial").write_bytes(b"half a file")
     (parts / "merged.h5.partial").write_bytes(b"a merge killed halfway")
+    with FlowCacheReader(kept[1]) as part:
+        provenance = part.provenance
+    with FlowCacheWriter(parts / "part-0001-0000000027-0000000028.h5", provenance) as unfinished:
+        unfinished.add_drive(DRIVE_B, [27, 28], (256, 192), (256, 192))
+        unfinished.write(DRIVE_B, 27, np.zeros((192, 256, 2)))  # never committed: not done
     messages = []
 
     class Log:

@@ -95,7 +95,7 @@ class DISFlow:
     def __init__(self, preset: str = DEFAULT_PRESET, **overrides: Any):
         self.params = _resolve(self.name, self.PRESETS, preset, overrides, common=self.COMMON)
         p = self.params
-        dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+        dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(int(p["finest_scale"]))
         dis.setPatchSize(int(p["patch_size"]))
         dis.setPatchStride(int(p["patch_stride"]))
@@ -110,7 +110,7 @@ class DISFlow:
 
     def __call__(self, prev_rgb: np.ndarray, next_rgb: np.ndarray) -> np.ndarray:
         _check_pair(prev_rgb, next_rgb)
-        return self.opencv.calc(_gray(prev_rgb), _gray(next_rgb), None)
+        return self.opencv.calc(_gray(prev_rgb), _gray(next_rgb), None)  # type: ignore[call-overload]  # the stubs omit None
 
 
 class FarnebackFlow:

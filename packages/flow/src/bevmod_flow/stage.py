@@ -168,6 +168,7 @@ def flow_cache_from(
     config = config or FlowConfig()
     progress = progress or NullProgress()
     out = Path(out)
+    # What to compute, and the identity the cache will carry.
     backend = config.make_backend()
     with open_source() as source:
         expected = flow_frames(source.frames)
@@ -185,6 +186,7 @@ def flow_cache_from(
     total = sum(map(len, expected.values()))
     drive_order = sorted(expected)
 
+    # A finished cache with this identity: nothing to do; with another: refused unless forced.
     parts_dir = out.with_name(out.name + ".parts")
     _check_writable(out)
     if out.exists() and _cache_matches(out, artifact_id, expected, provenance, force):
@@ -192,6 +194,7 @@ def flow_cache_from(
         return _summary(out, expected, 0, total, started, backend, config, 0)
     parts_dir.mkdir(exist_ok=True)
     with _locked(parts_dir, out):
+        # Keep the parts already on disk, compute the other frames into new parts, then merge them all.
         parts = _load_parts(parts_dir, artifact_id, force, progress)
         done = {(drive, frame) for frames in parts.values() for drive, frame in frames}
         todo = {drive: [f for f in frames if (drive, f) not in done] for drive, frames in expected.items()}
@@ -208,6 +211,9 @@ def flow_cache_from(
             parts[part] = [(segment.drive, frame) for frame in segment.frames]
             progress.advance("flow", len(segment.frames))
 
+        missing = total - sum(map(len, parts.values()))
+        if missing:
+            raise RuntimeError(f"{missing} frames have no part after computing all of them")  # a bug, not bad input
         merged = parts_dir / "merged.h5.partial"
         _merge(merged, provenance, expected, drive_order, parts, progress)
         os.replace(merged, out)
@@ -329,6 +335,9 @@ def _load_parts(
                 part_id, frames = part.artifact_id, part.frames()
         except InputError as exc:
             progress.log(f"discarding an unreadable partial file, its frames are recomputed: {exc.one_line()}")
+            path.unlink()
+            continue
+        if not frames:  # readable but holding no finished field: nothing in it counts
             path.unlink()
             continue
         if part_id != artifact_id:
