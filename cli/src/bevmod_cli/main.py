@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from bevmod_cli.commands import flow, info, label
+from bevmod_cli.commands import flow, info, label, synth
 from bevmod_cli.ui import err, out
 from bevmod_core import __version__
 from bevmod_core.errors import BevmodError
@@ -23,6 +23,7 @@ app = typer.Typer(
 app.command("info")(info.info)
 app.command("label")(label.label)
 app.command("flow")(flow.flow)
+app.command("synth")(synth.synth)
 
 
 @app.callback(invoke_without_command=True)

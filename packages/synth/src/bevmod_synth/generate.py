@@ -1,0 +1,231 @@
+"""`generate`: write synthetic drives in the exact KITTI raw layout, each with a ground-truth sidecar.
+
+Each drive is written into a hidden ``.<name>.partial`` folder and renamed
+into place when complete, so an interrupted run leaves no drive that a reader
+would take for a whole one.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from bevmod_core.errors import InputError
+from bevmod_core.geometry import invert
+from bevmod_core.kitti.calib import Calibration
+from bevmod_core.kitti.oxts import format_timestamp_ns
+from bevmod_core.progress import NullProgress, Progress
+from bevmod_core.provenance import make_provenance
+from bevmod_synth.calibration import write_calibration
+from bevmod_synth.camera import Camera, render
+from bevmod_synth.config import DATE, SynthConfig
+from bevmod_synth.ego import T_world_imu, format_packet
+from bevmod_synth.flow import flow_ground_truth, write_flo, write_valid
+from bevmod_synth.scene import DriveScene, build_scene
+from bevmod_synth.tracklets import Annotation, T_velo_map, Visibility, annotate, write_tracklets
+from bevmod_synth.velodyne import Velodyne
+
+GROUND_TRUTH = "ground_truth.json"
+GROUND_TRUTH_FORMAT = "bevmod.synth.ground_truth/1"
+
+OXTS_DATAFORMAT = """lat:   latitude of the oxts-unit (deg)
+lon:   longitude of the oxts-unit (deg)
+alt:   altitude of the oxts-unit (m)
+roll:  roll angle (rad),    0 = level, positive = left side up,      range: -pi   .. +pi
+pitch: pitch angle (rad),   0 = level, positive = front down,        range: -pi/2 .. +pi/2
+yaw:   heading (rad),       0 = east,  positive = counter clockwise, range: -pi   .. +pi
+vn:    velocity towards north (m/s)
+ve:    velocity towards east (m/s)
+vf:    forward velocity, i.e. parallel to earth-surface (m/s)
+vl:    leftward velocity, i.e. parallel to earth-surface (m/s)
+vu:    upward velocity, i.e. perpendicular to earth-surface (m/s)
+ax:    acceleration in x, i.e. in direction of vehicle front (m/s^2)
+ay:    acceleration in y, i.e. in direction of vehicle left (m/s^2)
+az:    acceleration in z, i.e. in direction of vehicle top (m/s^2)
+af:    forward acceleration (m/s^2)
+al:    leftward acceleration (m/s^2)
+au:    upward acceleration (m/s^2)
+wx:    angular rate around x (rad/s)
+wy:    angular rate around y (rad/s)
+wz:    angular rate around z (rad/s)
+wf:    angular rate around forward axis (rad/s)
+wl:    angular rate around leftward axis (rad/s)
+wu:    angular rate around upward axis (rad/s)
+pos_accuracy:  velocity accuracy (north/east in m)
+vel_accuracy:  velocity accuracy (north/east in m/s)
+navstat:       navigation status (see navstat_to_string)
+numsats:       number of satellites tracked by primary GPS receiver
+posmode:       position mode of primary GPS receiver (see gps_mode_to_string)
+velmode:       velocity mode of primary GPS receiver (see gps_mode_to_string)
+orimode:       orientation mode of primary GPS receiver (see gps_mode_to_string)
+"""
+
+
+@dataclass(frozen=True)
+class DriveSummary:
+    name: str
+    path: Path
+    frames: int
+    tracklets: dict[str, int]  # class -> count
+    moving_tracklets: int
+    seconds: float
+
+
+@dataclass(frozen=True)
+class SynthSummary:
+    root: Path
+    drives: list[DriveSummary]
+
+
+def drive_name(number: int) -> str:
+    return f"{DATE}_drive_{number:04d}_sync"
+
+
+def generate(
+    out_root: Path, config: SynthConfig, progress: Progress | None = None, overwrite: bool = False
+) -> SynthSummary:
+    """Write ``config.drives`` drives under ``out_root/<date>/`` with the date's calibration files."""
+    progress = progress or NullProgress()
+    date_dir = Path(out_root) / DATE
+    if date_dir.exists() and not date_dir.is_dir():
+        raise InputError("exists and is not a folder", date_dir)
+    for number in config.drive_numbers():
+        existing = date_dir / drive_name(number)
+        if existing.exists() and not overwrite:
+            raise InputError(
+                "drive folder already exists", existing, hint="write into another folder, or pass --overwrite"
+            )
+    calib = write_calibration(date_dir)
+    drives = [_write_drive(date_dir, calib, config, number, progress) for number in config.drive_numbers()]
+    return SynthSummary(Path(out_root), drives)
+
+
+def _write_drive(
+    date_dir: Path, calib: Calibration, config: SynthConfig, number: int, progress: Progress
+) -> DriveSummary:
+    started = time.perf_counter()
+    name = drive_name(number)
+    final = date_dir / name
+    tmp = date_dir / f".{name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    scene = build_scene(config.seed, number, config.frames)
+    F = scene.num_frames
+    folders = ["image_02/data", "oxts/data"]
+    folders += ["velodyne_points/data"] if config.write_velodyne else []
+    folders += ["flow"] if config.write_flow else []
+    for folder in folders:
+        (tmp / folder).mkdir(parents=True)
+
+    camera = Camera(calib.P_cam2(config.image_size), config.image_size)
+    dirs_cam = camera.ray_directions()
+    T_imu_cam = invert(calib.T_cam2_imu)
+    T_velo_maps = T_velo_map(scene, calib.T_velo_imu)
+    velodyne = Velodyne(invert(calib.T_velo_imu))
+    crossing = scene.traffic.junction.s if scene.traffic.junction else None
+    vis = Visibility.empty(len(scene.tracks), F)
+    progress.start(name, name, F)
+    previous = None
+    for f in range(F):
+        prims = scene.prims_at(f)
+        T_map_cam = scene.T_map_imu[f] @ T_imu_cam
+        shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, dirs_cam)
+        _write_png(tmp / "image_02" / "data" / f"{f:010d}.png", shot.rgb)
+        vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
+        if config.write_velodyne:
+            scan = velodyne.scan(
+                scene.T_map_imu[f], prims, (scene.road, crossing), scene.texture_seed, seed=(config.seed, number, f)
+            )
+            scan.astype(np.float32).tofile(tmp / "velodyne_points" / "data" / f"{f:010d}.bin")
+        if config.write_flow and previous is not None:
+            flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam)
+            write_flo(tmp / "flow" / f"{f:010d}.flo", flow)
+            write_valid(tmp / "flow" / f"{f:010d}_valid.png", valid)
+        previous = shot
+        progress.advance(name)
+
+    noise_rng = np.random.default_rng(np.random.SeedSequence([config.seed, number, 2]))
+    annotations = annotate(scene, T_velo_maps, vis, config.annotation_noise, noise_rng)
+    write_tracklets(tmp / "tracklet_labels.xml", annotations)
+    _write_oxts(tmp / "oxts", scene, np.random.default_rng(np.random.SeedSequence([config.seed, number, 1])))
+    stamps = "".join(format_timestamp_ns(ns) + "\n" for ns in scene.timestamps_ns)
+    (tmp / "image_02" / "timestamps.txt").write_text(stamps)
+    if config.write_velodyne:
+        half_sweep = 50_000_000  # ns: the sensor turns at 10 Hz; its timestamp is the sweep's middle
+        for suffix, shift in (("", 0), ("_start", -half_sweep), ("_end", half_sweep)):
+            text = "".join(format_timestamp_ns(ns + shift) + "\n" for ns in scene.timestamps_ns)
+            (tmp / "velodyne_points" / f"timestamps{suffix}.txt").write_text(text)
+    truth = ground_truth(scene, annotations, config, name)
+    (tmp / GROUND_TRUTH).write_text(json.dumps(truth, indent=1) + "\n")
+    if final.exists():
+        shutil.rmtree(final)
+    tmp.rename(final)
+    counts: dict[str, int] = {}
+    for a in annotations:
+        counts[a.object_type] = counts.get(a.object_type, 0) + 1
+    moving = sum(any(o["moving"]) for o in truth["objects"])
+    return DriveSummary(name, final, F, dict(sorted(counts.items())), moving, time.perf_counter() - started)
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for {path}")
+    path.write_bytes(data.tobytes())
+
+
+def _write_oxts(folder: Path, scene: DriveScene, rng: np.random.Generator) -> None:
+    packets = scene.ego.oxts_packets(scene.times, scene.geo, rng)
+    for f, packet in enumerate(packets):
+        (folder / "data" / f"{f:010d}.txt").write_text(format_packet(packet))
+    (folder / "timestamps.txt").write_text("".join(format_timestamp_ns(ns) + "\n" for ns in scene.timestamps_ns))
+    (folder / "dataformat.txt").write_text(OXTS_DATAFORMAT)
+
+
+def ground_truth(scene: DriveScene, annotations: list[Annotation], config: SynthConfig, name: str) -> dict[str, Any]:
+    """The sidecar: ego poses, and per tracklet the truth before noise (world = IMU at frame 0)."""
+    T_world_map = invert(scene.T_map_imu[0])
+    objects = []
+    for track_id, a in enumerate(annotations):
+        agent = scene.traffic.agents[a.agent]
+        track = scene.tracks[a.agent]
+        frames = a.frames
+        poses = [T_world_map @ scene.T_map_object(a.agent, f) for f in frames]
+        speed = track.speed[frames]
+        objects.append(
+            {
+                "track_id": track_id,
+                "class": a.object_type,
+                "first_frame": a.first_frame,
+                "num_frames": len(frames),
+                "behaviour": agent.behaviour,
+                "size_lwh": list(agent.model.size_lwh),
+                "moving": [bool(v > 0.0) for v in speed],
+                "speed_mps": [float(v) for v in speed],
+                "center_world": [[float(v) for v in T[:3, 3]] for T in poses],
+                "yaw_world": [float(np.arctan2(T[1, 0], T[0, 0])) for T in poses],
+            }
+        )
+    provenance = make_provenance("synth", config.to_dict(), {"drive": name})
+    for varying in ("created_utc", "command", "host"):  # the sidecar is the same bytes for the same seed
+        provenance.pop(varying)
+    return {
+        "format": GROUND_TRUTH_FORMAT,
+        "drive": name,
+        "frames": scene.num_frames,
+        "image_size": list(config.image_size),
+        "timestamps_ns": [int(v) for v in scene.timestamps_ns],
+        "ego_poses": [[float(v) for v in T.reshape(-1)] for T in T_world_imu(scene.T_map_imu)],
+        "ego_speed_mps": [float(v) for v in scene.traffic.ego.speed(scene.times)],
+        "objects": objects,
+        "seed": config.seed,
+        "config": config.to_dict(),
+        "provenance": provenance,
+    }
