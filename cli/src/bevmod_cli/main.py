@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
+from bevmod_cli.commands import eval as eval_command
 from bevmod_cli.commands import flow, info, label, synth
 from bevmod_cli.ui import err, out
 from bevmod_core import __version__
@@ -24,6 +25,7 @@ app.command("info")(info.info)
 app.command("label")(label.label)
 app.command("flow")(flow.flow)
 app.command("synth")(synth.synth)
+app.command("eval")(eval_command.eval_checkpoints)
 
 
 @app.callback(invoke_without_command=True)

@@ -110,8 +110,16 @@ def test_predictions_mcap_decodes_message_by_message(tmp_path):
         messages = list(reader.iter_decoded_messages())
         metadata = {m.name: json.loads(m.metadata["json"]) for m in reader.iter_metadata()}
     topics = sorted({channel.topic for _, channel, _, _ in messages})
-    assert topics == sorted([TOPIC_LABELS_IMAGE, bev_topic("bev"), bev_image_topic("bev"), bev_topic("front"),
-                             bev_image_topic("front"), camera_topic("front")])  # fmt: skip
+    assert topics == sorted(
+        [
+            TOPIC_LABELS_IMAGE,
+            bev_topic("bev"),
+            bev_image_topic("bev"),
+            bev_topic("front"),
+            bev_image_topic("front"),
+            camera_topic("front"),
+        ]
+    )
     assert len(messages) == 2 * 6
     assert {message.log_time for _, _, message, _ in messages} == {1_000, 2_000}
     assert metadata[METADATA_NAME] == {"artifact_id": "abc"}

@@ -275,8 +275,13 @@ class BevMetrics:
         gt_class: np.ndarray,
     ) -> FrameResult:
         """Score one frame: probabilities in [0, 1] and ground-truth layers, all of the grid's shape."""
-        for name, array in (("prob_moving", prob_moving), ("prob_static", prob_static), ("gt_moving", gt_moving),
-                            ("gt_static", gt_static), ("gt_class", gt_class)):  # fmt: skip
+        for name, array in (
+            ("prob_moving", prob_moving),
+            ("prob_static", prob_static),
+            ("gt_moving", gt_moving),
+            ("gt_static", gt_static),
+            ("gt_class", gt_class),
+        ):
             if array.shape != self.grid.shape:
                 raise ValueError(f"{name} has shape {array.shape}, the grid is {self.grid.shape}")
         gt_moving, gt_static = np.asarray(gt_moving, bool), np.asarray(gt_static, bool)

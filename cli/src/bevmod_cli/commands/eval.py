@@ -1,0 +1,64 @@
+"""`bevmod eval CHECKPOINT... --labels labels.mcap --flow flow.h5 --out report/`: the paper's metrics as a report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bevmod_cli.ui import RichProgress, out
+from bevmod_eval import EvalConfig, evaluate
+from bevmod_eval.report import HEADLINE
+
+
+def eval_checkpoints(
+    checkpoints: Annotated[
+        list[Path], typer.Argument(help="Checkpoints (.pt) to compare on the same frames, e.g. run/best.pt.")
+    ],
+    labels: Annotated[Path, typer.Option("--labels", help="The labels MCAP (`bevmod label`).")],
+    flow: Annotated[Path, typer.Option("--flow", help="Its flow cache (`bevmod flow`).")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json, figures, predictions.")],
+    drives: Annotated[
+        str | None,
+        typer.Option("--drives", help="Glob on drive names to score (default: the checkpoints' validation drives)."),
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    batch_size: Annotated[int, typer.Option("--batch-size", help="Frames per forward pass while scoring.")] = 8,
+    classes: Annotated[
+        str, typer.Option("--classes", help="Ground-truth classes scored: vehicles (the paper's) or all.")
+    ] = "vehicles",
+    speed_iterations: Annotated[
+        int, typer.Option("--speed-iterations", help="Timed runs per batch size for the model's fps.")
+    ] = 10,
+    no_predictions: Annotated[bool, typer.Option("--no-predictions", help="Do not write predictions.mcap.")] = False,
+) -> None:
+    """Score checkpoints on a labels MCAP: IoUs, per range and class, PR curves, IPM baseline, fps; write a report."""
+    config = EvalConfig(
+        drives=drives,
+        device=device,
+        batch_size=batch_size,
+        classes=classes,
+        speed_iterations=speed_iterations,
+        predictions=not no_predictions,
+    )
+    with RichProgress() as progress:
+        report = evaluate(checkpoints, labels, flow, out_dir, config, progress)
+    meta = report["meta"]
+    out.print(
+        f"wrote {out_dir / 'report.md'}: {meta['frames']['evaluated']} frames of {', '.join(meta['frames']['drives'])} "
+        f"on {meta['device']['name']}",
+        highlight=False,
+    )
+    for row in report["comparison"]:
+        pipeline = "n/a" if row["fps_pipeline"] is None else f"{row['fps_pipeline']:.1f}"
+        out.print(
+            f"  {row['name']} ({row['variant']}): mIoU {_pct(row[HEADLINE])}, moving IoU {_pct(row['moving_iou'])}, "
+            f"pipeline {pipeline} fps",
+            highlight=False,
+            markup=False,
+        )
+
+
+def _pct(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f} %"

@@ -1,0 +1,111 @@
+"""Speed: the network alone, and the whole causal pipeline of one frame, in frames per second.
+
+Times are wall-clock (``time.perf_counter``), after warm-up runs, under
+``torch.inference_mode``, with the device synchronised before each reading on
+CUDA, so a figure is the time until the prediction is usable on the host.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import torch
+
+from bevmod_model import BEVModNet
+
+
+def device_info(device: torch.device) -> dict[str, Any]:
+    """What ran the timings, in words and numbers."""
+    info: dict[str, Any] = {"type": device.type, "torch_threads": torch.get_num_threads()}
+    if device.type == "cuda":
+        info["name"] = torch.cuda.get_device_name(device)
+    else:
+        cpu = platform.processor() or platform.machine()
+        info["name"] = f"CPU ({cpu}, {torch.get_num_threads()} torch threads)"
+    return info
+
+
+def synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def time_calls(call: Callable[[], Any], device: torch.device, warmup: int, iterations: int) -> float:
+    """Seconds per call of ``call``, averaged over ``iterations`` timed calls after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        call()
+    synchronize(device)
+    start = time.perf_counter()
+    for _ in range(iterations):
+        call()
+    synchronize(device)
+    return (time.perf_counter() - start) / iterations
+
+
+def model_speed(
+    model: BEVModNet, P: torch.Tensor, batch_sizes: tuple[int, ...], warmup: int, iterations: int
+) -> dict[str, dict[str, float]]:
+    """fps and ms per batch of the network on random inputs of its input size, per batch size.
+
+    ``P`` (3, 4), on the model's device, projects into the input size (the view transforms "ipm" and "lift"
+    use it; its values do not change the work done).
+    """
+    config = model.config
+    width, height = config.input_size
+    device = P.device
+    model.eval()
+    results = {}
+    for batch in batch_sizes:
+        rgb = torch.randn(batch, 3, height, width, device=device)
+        motion = None
+        if config.motion_channels:
+            motion = torch.randn(batch, config.motion_channels, height, width, device=device)
+        P_batch = P.float().expand(batch, 3, 4)
+
+        inputs = (rgb, motion, P_batch)
+        seconds = time_calls(lambda inputs=inputs: _infer(model, *inputs), device, warmup, iterations)
+        results[str(batch)] = {"ms_per_batch": 1000 * seconds, "fps": batch / seconds}
+    return results
+
+
+@torch.inference_mode()
+def _infer(model: BEVModNet, rgb: torch.Tensor, motion: torch.Tensor | None, P: torch.Tensor) -> torch.Tensor:
+    return model(rgb, motion, P)
+
+
+class StageTimer:
+    """Wall-clock seconds per named stage of a per-frame loop: ``with timer("flow"): ...``."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.seconds: dict[str, float] = {}
+        self.frames = 0
+        self._stage: str | None = None
+        self._start = 0.0
+
+    def __call__(self, stage: str) -> StageTimer:
+        self._stage = stage
+        return self
+
+    def __enter__(self) -> None:
+        self._start = time.perf_counter()
+
+    def __exit__(self, *exc: object) -> None:
+        synchronize(self.device)
+        assert self._stage is not None
+        self.seconds[self._stage] = self.seconds.get(self._stage, 0.0) + time.perf_counter() - self._start
+
+    def reset(self) -> None:
+        """Forget the warm-up frames."""
+        self.seconds.clear()
+        self.frames = 0
+
+    def summary(self, counted: tuple[str, ...]) -> dict[str, Any]:
+        """ms per frame of every stage, and fps of the ``counted`` stages together."""
+        frames = max(self.frames, 1)
+        per_frame = {stage: 1000 * s / frames for stage, s in self.seconds.items()}
+        total_ms = sum(per_frame.get(stage, 0.0) for stage in counted)
+        return {"ms_per_frame": per_frame, "fps": 1000 / total_ms if total_ms > 0 else None, "frames": self.frames}
