@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bevmod_core.geometry import invert
-from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, intersect, local_normals
+from bevmod_synth.raycast import GROUND, NO_HIT, Kind, Primitives, cast, groups, local_normals, solid
 from bevmod_synth.textures import ground_albedo, noise, solid_albedo
 
 NEAR = 0.1  # m
@@ -65,20 +65,22 @@ def screen_rects(camera: Camera, T_cam_map: np.ndarray, prims: Primitives) -> li
     """Per solid, the pixel window (row0, row1, col0, col1) its bounding box can cover (empty if none)."""
     w, h = camera.size
     corners = prims.corners() @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
-    rects: list[list[tuple[int, int, int, int]]] = []
-    for box in corners:
-        z = box[:, 2]
-        if z.max() < NEAR or z.min() > MAX_DISTANCE:
-            rects.append([])
-            continue
-        if z.min() < NEAR:
-            box = _clip_to_near(box)
-        uv, _ = camera.project(box)
-        c0, c1 = int(np.floor(uv[:, 0].min())) - 1, int(np.ceil(uv[:, 0].max())) + 2
-        r0, r1 = int(np.floor(uv[:, 1].min())) - 1, int(np.ceil(uv[:, 1].max())) + 2
-        c0, c1, r0, r1 = max(c0, 0), min(c1, w), max(r0, 0), min(r1, h)
-        rects.append([(r0, r1, c0, c1)] if c0 < c1 and r0 < r1 else [])
-    return rects
+    z = corners[..., 2]
+    hom = corners @ camera.P[:, :3].T + camera.P[:, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = hom[..., :2] / hom[..., 2:3]
+    lo, hi = uv.min(axis=1), uv.max(axis=1)
+    straddles = (z.min(axis=1) < NEAR) & (z.max(axis=1) >= NEAR)
+    for p in np.flatnonzero(straddles):  # boxes cut by the near plane: project the cut instead
+        clipped, _ = camera.project(_clip_to_near(corners[p]))
+        lo[p], hi[p] = clipped.min(axis=0), clipped.max(axis=0)
+    visible = (z.max(axis=1) >= NEAR) & (z.min(axis=1) <= MAX_DISTANCE)
+    c0 = np.clip(np.floor(lo[:, 0]) - 1, 0, w)
+    c1 = np.clip(np.ceil(hi[:, 0]) + 2, 0, w)
+    r0 = np.clip(np.floor(lo[:, 1]) - 1, 0, h)
+    r1 = np.clip(np.ceil(hi[:, 1]) + 2, 0, h)
+    visible &= (c0 < c1) & (r0 < r1)
+    return [[(int(r0[p]), int(r1[p]), int(c0[p]), int(c1[p]))] if visible[p] else [] for p in range(len(corners))]
 
 
 _EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
@@ -109,69 +111,76 @@ def render(
     ground: tuple,
     lighting: Lighting,
     seed: int,
-    dirs_cam: np.ndarray | None = None,
+    rays: Rays | None = None,
 ) -> CameraFrame:
     """Ray-cast and shade one frame. ``ground`` is (road, crossing_s) for the ground texture."""
     road, crossing_s = ground
     w, h = camera.size
-    dirs_cam = camera.ray_directions() if dirs_cam is None else dirs_cam
+    rays = rays or Rays.of(camera)
     R = T_map_cam[:3, :3]
-    dirs = dirs_cam @ R.T
+    dirs = rays.dirs @ R.T
     origin = R @ camera.centre + T_map_cam[:3, 3]
     rects = screen_rects(camera, invert(T_map_cam), prims)
-    hits = cast(origin, dirs, prims, rects, MAX_DISTANCE)
-    silhouette = _silhouettes(origin, dirs, prims, rects)
-
-    rgb = np.zeros((h, w, 3))
-    points = origin + hits.t[..., None] * dirs
-    sky = hits.prim == NO_HIT
-    points[sky] = np.nan
-    elevation = dirs[..., 2] / np.linalg.norm(dirs, axis=-1)
-    rgb[sky] = _sky(elevation[sky], dirs[sky], seed)
-
-    g = hits.prim == GROUND
-    gp = points[g]
-    s, d = road.to_road(gp[:, 0], gp[:, 1])
-    albedo, _ = ground_albedo(s, d, road.section, crossing_s, seed)
-    rgb[g] = albedo * (lighting.ambient + lighting.diffuse * max(lighting.sun[2], 0.0))
-    _shadows(rgb, g, gp, prims)
-
-    for p in np.unique(hits.prim[hits.prim >= 0]):
-        windows = rects[p]
-        for r0, r1, c0, c1 in windows:
-            mask = hits.prim[r0:r1, c0:c1] == p
-            if not mask.any():
-                continue
-            world = points[r0:r1, c0:c1][mask]
-            Rp, cp = prims.rotation[p], prims.centre[p]
-            local = (world - cp) @ Rp
-            n_local = local_normals(int(prims.kind[p]), local, prims.half[p])
-            albedo = solid_albedo(
-                int(prims.material[p]), local, n_local, prims.half[p], prims.colour[p], seed + int(p) * 31
-            )
-            n_map = n_local @ Rp.T
-            light = lighting.ambient + lighting.diffuse * np.clip(n_map @ lighting.sun, 0.0, None)
-            rgb[r0:r1, c0:c1][mask] = albedo * light[:, None]
-
-    dist = hits.t * np.linalg.norm(dirs, axis=-1)
-    haze = np.where(sky, 0.0, 1.0 - np.exp(-np.where(sky, 0.0, dist) / HAZE_M))
-    rgb = rgb * (1 - haze[..., None]) + SKY_HORIZON * haze[..., None]
-    owner = np.full((h, w), -1, np.int32)
-    solid = hits.prim >= 0
-    owner[solid] = prims.owner[hits.prim[solid]]
+    hits = cast(origin, dirs, prims, rects, MAX_DISTANCE / rays.norms)
+    flat_dirs = dirs.reshape(-1, 3)
+    t = hits.t.ravel()
+    rgb = np.empty((h * w, 3))
+    points = np.full((h * w, 3), np.nan)
+    ambient_ground = lighting.ambient + lighting.diffuse * max(lighting.sun[2], 0.0)
+    for label, idx in groups(hits.prim):
+        if label == NO_HIT:
+            rgb[idx] = _sky(flat_dirs[idx], seed)
+            continue
+        world = origin + t[idx, None] * flat_dirs[idx]
+        points[idx] = world
+        if label == GROUND:
+            s, d = road.to_road(world[:, 0], world[:, 1])
+            albedo, _ = ground_albedo(s, d, road.section, crossing_s, seed)
+            rgb[idx] = albedo * ambient_ground
+            continue
+        Rp, cp = prims.rotation[label], prims.centre[label]
+        local = (world - cp) @ Rp
+        n_local = local_normals(int(prims.kind[label]), local, prims.half[label])
+        texture_seed = seed + label * 31
+        albedo = solid_albedo(
+            int(prims.material[label]), local, n_local, prims.half[label], prims.colour[label], texture_seed
+        )
+        light = lighting.ambient + lighting.diffuse * np.clip(n_local @ (Rp.T @ lighting.sun), 0.0, None)
+        rgb[idx] = albedo * light[:, None]
+    _contact_shadows(rgb.reshape(h, w, 3), points.reshape(h, w, 3), hits.prim == GROUND, camera, T_map_cam, prims)
+    solid_hit = np.isfinite(t)
+    haze = np.zeros(h * w)
+    haze[solid_hit] = 1.0 - np.exp(-t[solid_hit] * rays.norms.ravel()[solid_hit] / HAZE_M)
+    rgb += (SKY_HORIZON[None] - rgb) * haze[:, None]
+    owner = np.full(h * w, -1, np.int32)
+    on_solid = hits.prim.ravel() >= 0
+    owner[on_solid] = prims.owner[hits.prim.ravel()[on_solid]]
     return CameraFrame(
-        rgb=np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8),
+        rgb=np.clip(np.round(rgb * 255), 0, 255).astype(np.uint8).reshape(h, w, 3),
         depth=hits.t,
-        owner=owner,
-        points=points,
-        sky=sky,
-        silhouette=silhouette,
+        owner=owner.reshape(h, w),
+        points=points.reshape(h, w, 3),
+        sky=hits.prim == NO_HIT,
+        silhouette=hits.coverage,
     )
 
 
-def _sky(elevation: np.ndarray, dirs: np.ndarray, seed: int) -> np.ndarray:
+@dataclass(frozen=True)
+class Rays:
+    """A camera's pixel rays in its own frame, computed once per camera."""
+
+    dirs: np.ndarray  # (H, W, 3)
+    norms: np.ndarray  # (H, W)
+
+    @classmethod
+    def of(cls, camera: Camera) -> Rays:
+        dirs = camera.ray_directions()
+        return cls(dirs, np.linalg.norm(dirs, axis=-1))
+
+
+def _sky(dirs: np.ndarray, seed: int) -> np.ndarray:
     """A bright hazy sky with soft clouds, a function of direction only."""
-    e = np.clip(elevation, 0.0, 1.0)
+    e = np.clip(dirs[:, 2] / np.linalg.norm(dirs, axis=1), 0.0, 1.0)
     base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * np.sqrt(e)[:, None] * 1.4
     az = np.arctan2(dirs[:, 1], dirs[:, 0])
     cloud = noise(az * 8.0, e * 25.0, 1.0, seed + 101)
@@ -179,46 +188,34 @@ def _sky(elevation: np.ndarray, dirs: np.ndarray, seed: int) -> np.ndarray:
     return np.clip(base * (1 - cloud[:, None]) + 0.93 * cloud[:, None], 0, 1)
 
 
-def _silhouettes(origin, dirs, prims: Primitives, rects) -> dict[int, int]:
-    """Pixels each agent's solids cover when nothing is in front of them (for KITTI's occlusion)."""
-    masks: dict[int, np.ndarray] = {}
-    for p, windows in enumerate(rects):
-        agent = int(prims.owner[p])
-        if agent < 0 or not windows:
-            continue
-        R, c = prims.rotation[p], prims.centre[p]
-        o_local = R.T @ (origin - c)
-        for r0, r1, c0, c1 in windows:
-            hit = intersect(int(prims.kind[p]), o_local, dirs[r0:r1, c0:c1].reshape(-1, 3) @ R, prims.half[p])
-            full = masks.setdefault(agent, np.zeros(dirs.shape[:2], dtype=bool))
-            full[r0:r1, c0:c1] |= np.isfinite(hit).reshape(r1 - r0, c1 - c0)
-    return {agent: int(m.sum()) for agent, m in masks.items()}
-
-
-def _shadows(rgb: np.ndarray, ground_mask: np.ndarray, ground_points: np.ndarray, prims: Primitives) -> None:
-    """Darken the road under each vehicle and person (the soft contact shadow KITTI's images show)."""
+def _contact_shadows(
+    rgb: np.ndarray, points: np.ndarray, ground: np.ndarray, camera: Camera, T_map_cam: np.ndarray, prims: Primitives
+) -> None:
+    """Darken the road under each road user, fading out 0.35 m beyond its footprint (as in KITTI's images)."""
+    margin = 0.35
+    T_cam_map = invert(T_map_cam)
     owners = prims.owner
-    agents = np.unique(owners[owners >= 0])
-    if not len(agents):
-        return
-    rows, cols = np.nonzero(ground_mask)
-    for agent in agents:
+    for agent in np.unique(owners[owners >= 0]):
         members = np.flatnonzero(owners == agent)
-        corners = prims.take(members).corners().reshape(-1, 3)
-        lo, hi = corners[:, :2].min(axis=0) - 0.3, corners[:, :2].max(axis=0) + 0.3
-        inside = (ground_points[:, 0] > lo[0]) & (ground_points[:, 0] < hi[0])
-        inside &= (ground_points[:, 1] > lo[1]) & (ground_points[:, 1] < hi[1])
-        if not inside.any():
-            continue
-        # distance to the footprint, in the footprint's own frame (the first solid's yaw)
-        R = prims.rotation[members[0]]  # Rz(yaw) times a rotation about x at most: column 0 gives the yaw
-        yaw = np.arctan2(R[1, 0], R[0, 0])
-        c, s = np.cos(yaw), np.sin(yaw)
-        local_all = (corners[:, :2] - corners[:, :2].mean(axis=0)) @ np.array([[c, -s], [s, c]])
-        ext = np.abs(local_all).max(axis=0)
-        rel = (ground_points[inside, :2] - corners[:, :2].mean(axis=0)) @ np.array([[c, -s], [s, c]])
-        outside = np.maximum(np.abs(rel) - ext, 0.0)
-        dist = np.hypot(outside[:, 0], outside[:, 1])
-        dark = 0.45 + 0.55 * np.clip(dist / 0.35, 0, 1)
-        idx = np.flatnonzero(inside)
-        rgb[rows[idx], cols[idx]] *= dark[:, None]
+        corners = prims.take(members).corners()[:, :, :2].reshape(-1, 2)
+        # the footprint in the agent's frame: the first solid's rotation is its yaw (times a turn about x at most)
+        R = prims.rotation[members[0]]
+        to_local = np.array([[R[0, 0], -R[1, 0]], [R[1, 0], R[0, 0]]]) / np.hypot(R[0, 0], R[1, 0])
+        centre = corners.mean(axis=0)
+        extent = np.abs((corners - centre) @ to_local).max(axis=0)
+        ring = (extent + margin) * np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]])
+        ring_map = np.c_[ring @ to_local.T + centre, np.zeros(4)]
+        rect = screen_rects(camera, T_cam_map, _box_around(ring_map))[0]
+        for r0, r1, c0, c1 in rect:
+            window = ground[r0:r1, c0:c1]
+            if not window.any():
+                continue
+            rel = (points[r0:r1, c0:c1][window][:, :2] - centre) @ to_local
+            outside = np.hypot(*np.maximum(np.abs(rel) - extent, 0.0).T)
+            rgb[r0:r1, c0:c1][window] *= (0.45 + 0.55 * np.clip(outside / margin, 0, 1))[:, None]
+
+
+def _box_around(points: np.ndarray) -> Primitives:
+    """An axis-aligned box (map frame) around points, only for its screen window."""
+    lo, hi = points.min(axis=0), points.max(axis=0) + np.array([0.0, 0.0, 0.05])
+    return solid(Kind.BOX, (lo + hi) / 2, (hi - lo) / 2, 0, (0, 0, 0))

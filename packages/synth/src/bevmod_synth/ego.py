@@ -25,6 +25,7 @@ GRAVITY = 9.81
 PITCH_PER_ACCEL = 0.0035  # rad per m/s² of forward acceleration (the nose dips when braking)
 ROLL_PER_ACCEL = 0.004  # rad per m/s² of leftward acceleration (the body leans out of the turn)
 _H = 1e-3  # s, step of the central differences
+_H_ACCEL = 0.01  # s, wider for accelerations: the speed profiles are piecewise linear on a 0.02 s grid
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class EgoMotion:
 
     def _specific_force_level(self, t: np.ndarray) -> np.ndarray:
         """Acceleration plus gravity's reaction, in the yaw-only (forward, left, up) frame."""
-        a = (self._velocity(t + _H) - self._velocity(t - _H)) / (2 * _H)
+        a = (self._velocity(t + _H_ACCEL) - self._velocity(t - _H_ACCEL)) / (2 * _H_ACCEL)
         _, _, yaw = self.planar(t)
         c, s = np.cos(yaw), np.sin(yaw)
         return np.stack([c * a[:, 0] + s * a[:, 1], -s * a[:, 0] + c * a[:, 1], np.full(len(t), GRAVITY)], axis=-1)

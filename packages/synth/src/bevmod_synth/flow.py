@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from bevmod_core.geometry import invert
-from bevmod_synth.camera import NEAR, Camera, CameraFrame
+from bevmod_synth.camera import NEAR, Camera, CameraFrame, Rays
 from bevmod_synth.scene import DriveScene
 
 UNKNOWN = 1e10  # Middlebury's "unknown flow" (anything above 1e9)
@@ -30,7 +30,13 @@ FLO_MAGIC = b"PIEH"
 
 
 def flow_ground_truth(
-    camera: Camera, scene: DriveScene, frame: int, before: CameraFrame, after: CameraFrame, T_imu_cam: np.ndarray
+    camera: Camera,
+    scene: DriveScene,
+    frame: int,
+    before: CameraFrame,
+    after: CameraFrame,
+    T_imu_cam: np.ndarray,
+    rays: Rays,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(H, W, 2) float32 flow from ``frame - 1`` (rendered as ``before``) to ``frame`` (``after``), and validity."""
     w, h = camera.size
@@ -46,7 +52,7 @@ def flow_ground_truth(
     sky = before.sky.reshape(-1)
     if sky.any():
         R_before = scene.T_map_imu[frame - 1][:3, :3] @ T_imu_cam[:3, :3]
-        dirs = camera.ray_directions().reshape(-1, 3)[sky] @ R_before.T @ T_cam_map[:3, :3].T
+        dirs = rays.dirs.reshape(-1, 3)[sky] @ R_before.T @ T_cam_map[:3, :3].T
         hom = dirs @ camera.P[:, :3].T
         uv[sky] = hom[:, :2] / hom[:, 2:3]
         depth[sky] = np.where(hom[:, 2] > 0, np.inf, -np.inf)
@@ -56,17 +62,14 @@ def flow_ground_truth(
     inside = ahead & (uv[:, 0] > -0.5) & (uv[:, 0] < w - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < h - 0.5)
     col = np.clip(np.round(uv[:, 0]), 0, w - 1).astype(np.int64)
     row = np.clip(np.round(uv[:, 1]), 0, h - 1).astype(np.int64)
-    shown_owner = after.owner[row, col]
-    shown_depth = after.depth[row, col]
-    shown_sky = after.sky[row, col]
-    same = np.where(
-        sky,
-        shown_sky,
-        ~shown_sky
-        & (shown_owner == before.owner.reshape(-1))
-        & (np.abs(shown_depth - depth) < 0.01 * np.abs(depth) + 0.05),
-    )
-    valid = inside & same
+    valid = np.zeros(len(sky), dtype=bool)
+    to_sky = inside & sky
+    valid[to_sky] = after.sky[row[to_sky], col[to_sky]]
+    to_solid = inside & ~sky
+    r, c = row[to_solid], col[to_solid]
+    same_surface = after.owner[r, c] == before.owner.reshape(-1)[to_solid]
+    tolerance = 0.01 * depth[to_solid] + 0.05
+    valid[to_solid] = ~after.sky[r, c] & same_surface & (np.abs(after.depth[r, c] - depth[to_solid]) < tolerance)
     return flow.reshape(h, w, 2).astype(np.float32), valid.reshape(h, w)
 
 

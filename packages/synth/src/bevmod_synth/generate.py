@@ -24,7 +24,7 @@ from bevmod_core.kitti.oxts import format_timestamp_ns
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance
 from bevmod_synth.calibration import write_calibration
-from bevmod_synth.camera import Camera, render
+from bevmod_synth.camera import Camera, Rays, render
 from bevmod_synth.config import DATE, SynthConfig
 from bevmod_synth.ego import T_world_imu, format_packet
 from bevmod_synth.flow import flow_ground_truth, write_flo, write_valid
@@ -125,7 +125,7 @@ def _write_drive(
         (tmp / folder).mkdir(parents=True)
 
     camera = Camera(calib.P_cam2(config.image_size), config.image_size)
-    dirs_cam = camera.ray_directions()
+    rays = Rays.of(camera)
     T_imu_cam = invert(calib.T_cam2_imu)
     T_velo_maps = T_velo_map(scene, calib.T_velo_imu)
     velodyne = Velodyne(invert(calib.T_velo_imu))
@@ -136,7 +136,7 @@ def _write_drive(
     for f in range(F):
         prims = scene.prims_at(f)
         T_map_cam = scene.T_map_imu[f] @ T_imu_cam
-        shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, dirs_cam)
+        shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, rays)
         _write_png(tmp / "image_02" / "data" / f"{f:010d}.png", shot.rgb)
         vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
         if config.write_velodyne:
@@ -145,7 +145,7 @@ def _write_drive(
             )
             scan.astype(np.float32).tofile(tmp / "velodyne_points" / "data" / f"{f:010d}.bin")
         if config.write_flow and previous is not None:
-            flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam)
+            flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
             write_flo(tmp / "flow" / f"{f:010d}.flo", flow)
             write_valid(tmp / "flow" / f"{f:010d}_valid.png", valid)
         previous = shot
@@ -223,7 +223,7 @@ def ground_truth(scene: DriveScene, annotations: list[Annotation], config: Synth
         "image_size": list(config.image_size),
         "timestamps_ns": [int(v) for v in scene.timestamps_ns],
         "ego_poses": [[float(v) for v in T.reshape(-1)] for T in T_world_imu(scene.T_map_imu)],
-        "ego_speed_mps": [float(v) for v in scene.traffic.ego.speed(scene.times)],
+        "ego_speed_mps": [float(v) for v in scene.traffic.ego.speed(scene.road, scene.times)],
         "objects": objects,
         "seed": config.seed,
         "config": config.to_dict(),

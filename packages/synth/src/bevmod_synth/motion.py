@@ -31,20 +31,25 @@ class Profile:
     def drive(
         cls, v_start: float, events: list[tuple[float, float, float]], t0: float, t1: float, dt: float = PROFILE_DT
     ) -> Profile:
-        """Start at ``v_start``; from each event's time on, ramp towards its target speed at its rate (m/s²)."""
+        """Start at ``v_start``; from each event's time on, ramp towards its target speed at its rate (m/s²).
+
+        Reaching the target exactly (not overshooting), so a stop is exactly zero speed.
+        """
         n = int(np.ceil((t1 - t0) / dt)) + 1
         t = t0 + dt * np.arange(n)
-        events = sorted(events)
-        target = np.full(n, v_start)
-        rate = np.full(n, 1.0)
-        for time, v_target, a in events:
-            target[t >= time] = v_target
-            rate[t >= time] = a
         v = np.empty(n)
-        v[0] = v_start
-        for i in range(1, n):
-            step = rate[i] * dt
-            v[i] = v[i - 1] + min(max(target[i] - v[i - 1], -step), step)
+        # piece by piece between event times: a ramp from the speed at the piece's start towards its target
+        events = sorted(events)
+        before = [e for e in events if e[0] <= t0]
+        first = (t0, *before[-1][1:]) if before else (t0, v_start, 1.0)
+        pieces = [first] + [e for e in events if e[0] > t0]
+        v_at = v_start
+        for k, (start, target, rate) in enumerate(pieces):
+            end = pieces[k + 1][0] if k + 1 < len(pieces) else np.inf
+            piece = (t >= start) & (t < end)
+            gap, sign = abs(target - v_at), np.sign(target - v_at)
+            v[piece] = v_at + sign * np.minimum(rate * (t[piece] - start), gap)
+            v_at = v_at + sign * min(rate * (end - start), gap)
         distance = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * dt)])
         return cls(t0, dt, v, distance)
 
@@ -57,8 +62,12 @@ class Profile:
         return self.t0 + self.dt * np.arange(len(self.speed_grid))
 
     def distance(self, t: np.ndarray | float) -> np.ndarray:
+        """The integral of the piecewise-linear speed: smooth, so its derivatives are the speed and acceleration."""
         t = np.asarray(t, dtype=np.float64)
-        d = np.interp(t, self.times, self.distance_grid)
+        i = np.clip(np.floor((t - self.t0) / self.dt).astype(np.int64), 0, len(self.speed_grid) - 2)
+        tau = np.clip(t - (self.t0 + i * self.dt), 0.0, self.dt)
+        v0, v1 = self.speed_grid[i], self.speed_grid[i + 1]
+        d = self.distance_grid[i] + v0 * tau + 0.5 * (v1 - v0) / self.dt * tau * tau
         t_end = self.times[-1]
         d = np.where(t < self.t0, (t - self.t0) * self.speed_grid[0], d)
         return np.where(t > t_end, self.distance_grid[-1] + (t - t_end) * self.speed_grid[-1], d)
@@ -116,7 +125,8 @@ def along_road(road: Road, motion: Motion, direction: int, d: float, times: np.n
     s = direction * motion.u(times)
     x, y, heading = road.place(s, np.full_like(s, d))
     yaw = heading if direction > 0 else heading + np.pi
-    return Track(x, y, _wrap(yaw), motion.speed(times))
+    # the motion runs along the centreline; off it, a curve is longer outside and shorter inside
+    return Track(x, y, _wrap(yaw), motion.speed(times) * (1.0 - road.curvature(s) * d))
 
 
 def across_road(road: Road, s: float, motion: Motion, direction: int, d_start: float, times: np.ndarray) -> Track:

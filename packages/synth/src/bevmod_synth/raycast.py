@@ -12,6 +12,7 @@ be seen. The result is, per ray, the distance to the nearest hit along the
 from __future__ import annotations
 
 import enum
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -168,6 +169,7 @@ class Hits:
 
     t: np.ndarray  # (rows, cols) float64, inf where nothing
     prim: np.ndarray  # (rows, cols) int32
+    coverage: dict[int, int]  # owner -> rays its solids meet, whatever is in front (for occlusion)
 
 
 def cast(
@@ -175,25 +177,31 @@ def cast(
     dirs: np.ndarray,
     prims: Primitives,
     rects: list[list[tuple[int, int, int, int]]],
-    max_distance: float,
+    max_reach: np.ndarray,
 ) -> Hits:
     """Cast a grid of rays (``dirs`` (rows, cols, 3), map frame) from ``origin``.
 
-    ``rects[p]`` lists the (row0, row1, col0, col1) windows where solid ``p`` may be seen.
+    ``rects[p]`` lists the (row0, row1, col0, col1) windows where solid ``p`` may be seen;
+    ``max_reach`` (rows, cols) is the farthest ground hit kept, in units of each ray's direction.
     """
-    rows, cols = dirs.shape[:2]
-    t = np.full((rows, cols), np.inf)
-    prim = np.full((rows, cols), NO_HIT, np.int32)
     # the ground plane z = 0, seen from above
     dz = dirs[..., 2]
     with np.errstate(divide="ignore"):
-        t_ground = np.where(dz < 0, -origin[2] / dz, np.inf)
-    reach = t_ground * np.linalg.norm(dirs, axis=-1)
-    ground = reach < max_distance
-    t[ground] = t_ground[ground]
-    prim[ground] = GROUND
+        t = np.where(dz < 0, -origin[2] / dz, np.inf)
+    ground = t < max_reach
+    t[~ground] = np.inf
+    prim = np.where(ground, GROUND, NO_HIT).astype(np.int32)
+    # each owner's coverage is kept only over the union of its solids' windows
+    spans: dict[int, list[int]] = {}
+    for p, windows in enumerate(rects):
+        owner = int(prims.owner[p])
+        for r0, r1, c0, c1 in windows if owner >= 0 else []:
+            b = spans.setdefault(owner, [r0, r1, c0, c1])
+            b[:] = [min(b[0], r0), max(b[1], r1), min(b[2], c0), max(b[3], c1)]
+    covered = {owner: np.zeros((b[1] - b[0], b[3] - b[2]), dtype=bool) for owner, b in spans.items()}
     for p, windows in enumerate(rects):
         R, c, half, kind = prims.rotation[p], prims.centre[p], prims.half[p], int(prims.kind[p])
+        owner = int(prims.owner[p])
         o_local = R.T @ (origin - c)
         for r0, r1, c0, c1 in windows:
             sub = dirs[r0:r1, c0:c1].reshape(-1, 3)
@@ -202,4 +210,16 @@ def cast(
             closer = hit < window_t
             window_t[closer] = hit[closer]
             prim[r0:r1, c0:c1][closer] = p
-    return Hits(t, prim)
+            if owner >= 0:
+                b = spans[owner]
+                covered[owner][r0 - b[0] : r1 - b[0], c0 - b[2] : c1 - b[2]] |= np.isfinite(hit)
+    return Hits(t, prim, {owner: int(m.sum()) for owner, m in covered.items()})
+
+
+def groups(labels: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(label, flat indices) for each distinct value of an integer array, in increasing order."""
+    flat = labels.ravel()
+    order = np.argsort(flat.astype(np.int16) if flat.max(initial=0) < 32767 else flat, kind="stable")
+    ordered = flat[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(ordered)) + 1, [len(ordered)]])
+    return [(int(ordered[a]), order[a:b]) for a, b in itertools.pairwise(starts) if b > a]

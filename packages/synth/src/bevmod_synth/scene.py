@@ -69,7 +69,7 @@ def build_scene(seed: int, number: int, frames: int) -> DriveScene:
     duration = float(times[-1])
     road = sample_road(rng, EGO_START_S + 14.0 * duration + 250.0, float(rng.uniform(-np.pi, np.pi)))
     traffic = sample_traffic(rng, road, duration)
-    scenery = sample_scenery(rng, road, traffic.junction)
+    scenery = sample_scenery(rng, road, traffic.junction, traffic.span)
     roughness = tuple(
         (float(rng.uniform(0.0005, 0.002)), float(rng.uniform(4.0, 25.0)), float(rng.uniform(0, 6.3))) for _ in range(2)
     )

@@ -18,12 +18,14 @@ _METAL = (0.32, 0.33, 0.35)
 _BARK = (0.28, 0.21, 0.15)
 
 
-def sample_scenery(rng: np.random.Generator, road: Road, junction: Junction | None) -> Primitives:
-    """All static solids of a drive, in the map frame."""
+def sample_scenery(
+    rng: np.random.Generator, road: Road, junction: Junction | None, span: tuple[float, float]
+) -> Primitives:
+    """All static solids along the stretch ``span`` (s from, to) of the road, in the map frame."""
     parts: list[Primitives] = []
     for side in (1, -1):
-        parts += _buildings(rng, road, side, junction)
-        parts += _street_furniture(rng, road, side, junction)
+        parts += _buildings(rng, road, side, junction, span)
+        parts += _street_furniture(rng, road, side, junction, span)
     if junction is not None:
         for side, direction in ((-1, 1), (1, -1)):  # a light at each stop line, on the kerb of its traffic
             s = direction * (direction * junction.s - junction.stop_gap)
@@ -37,11 +39,13 @@ def _upright(road: Road, s: float, d: float) -> tuple[np.ndarray, np.ndarray]:
     return rot_z(float(heading[0])), np.array([x[0], y[0], 0.0])
 
 
-def _buildings(rng: np.random.Generator, road: Road, side: int, junction: Junction | None) -> list[Primitives]:
+def _buildings(
+    rng: np.random.Generator, road: Road, side: int, junction: Junction | None, span: tuple[float, float]
+) -> list[Primitives]:
     sec = road.section
     parts = []
-    s = -60.0 + float(rng.uniform(0, 10))
-    while s < road.length + 60.0:
+    s = span[0] + float(rng.uniform(0, 10))
+    while s < span[1]:
         width = float(rng.uniform(8.0, 30.0))
         depth = float(rng.uniform(9.0, 16.0))
         height = float(rng.choice([rng.uniform(6.0, 10.0), rng.uniform(10.0, 22.0)]))
@@ -58,16 +62,18 @@ def _buildings(rng: np.random.Generator, road: Road, side: int, junction: Juncti
     return parts
 
 
-def _street_furniture(rng: np.random.Generator, road: Road, side: int, junction: Junction | None) -> list[Primitives]:
+def _street_furniture(
+    rng: np.random.Generator, road: Road, side: int, junction: Junction | None, span: tuple[float, float]
+) -> list[Primitives]:
     """Trees and lamps on a line by the kerb, a sign now and then; none on the crossing."""
     sec = road.section
     d = side * (sec.road_edge + sec.kerb + 0.5)
     parts: list[Primitives] = []
     trees = rng.random() < 0.6
-    s = -40.0 + float(rng.uniform(0, 10))
+    s = span[0] + float(rng.uniform(0, 10))
     lamp_every = float(rng.uniform(25.0, 40.0))
     next_lamp = s + float(rng.uniform(0, lamp_every))
-    while s < road.length + 40.0:
+    while s < span[1]:
         clear = junction is None or abs(s - junction.s) > 5.0
         if clear and trees and rng.random() < 0.8:
             parts += _tree(rng, road, s, d)

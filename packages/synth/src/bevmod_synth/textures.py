@@ -12,17 +12,15 @@ import numpy as np
 from bevmod_synth.objects import Material
 from bevmod_synth.road import CrossSection
 
-_M1, _M2, _M3 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
+# A fixed table of uniform values (PCG64 is the same on every platform), indexed by a lattice hash.
+_TABLE = np.random.default_rng(20110926).random(1 << 16)
 
 
 def hash01(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
-    """A uniform value in [0, 1) per integer lattice point (splitmix64 of the packed coordinates)."""
-    h = (ix.astype(np.int64).astype(np.uint64) * _M1) ^ (iy.astype(np.int64).astype(np.uint64) * _M3)
-    h = h ^ np.uint64((seed * 0x632BE59BD9B4E019) & 0xFFFFFFFFFFFFFFFF)
-    h = (h ^ (h >> np.uint64(30))) * _M2
-    h = (h ^ (h >> np.uint64(27))) * _M3
-    h = h ^ (h >> np.uint64(31))
-    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+    """A uniform value in [0, 1) per integer lattice point."""
+    h = (ix.astype(np.int64) * 73856093) ^ (iy.astype(np.int64) * 19349663) ^ (seed * 83492791)
+    h ^= h >> 15
+    return _TABLE[h & 0xFFFF]
 
 
 def noise(x: np.ndarray, y: np.ndarray, cell: float, seed: int) -> np.ndarray:

@@ -21,7 +21,7 @@ from bevmod_synth.motion import Motion, Profile, Track, across_road, along_road,
 from bevmod_synth.objects import ObjectModel, sample_object, sample_vehicle_type
 from bevmod_synth.road import Road
 
-EGO_START_S = 90.0  # m of road behind the ego at frame 0 (the Velodyne sees backwards)
+EGO_START_S = 90.0  # where the ego would be at frame 0 if nothing held it up (road begins at s = 0)
 EGO_SIZE_LW = (4.8, 1.9)  # KITTI's recording car, a VW Passat estate
 HISTORY_S = 80.0  # profiles start this long before frame 0, so a queue's last car has a past
 _CHECK_DT = 0.05  # s between the instants at which pedestrians are checked against everyone
@@ -103,8 +103,9 @@ class EgoPath:
         x, y, heading = road.place(s, d)
         return x, y, heading + np.arctan(slope / (1.0 - road.curvature(s) * d))
 
-    def speed(self, times: np.ndarray) -> np.ndarray:
-        return self.motion.speed(times)
+    def speed(self, road: Road, times: np.ndarray) -> np.ndarray:
+        """Speed along the path (the motion's is along the centreline; the weave's share is negligible)."""
+        return self.motion.speed(times) * (1.0 - road.curvature(self.motion.u(times)) * self.d)
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,7 @@ class Traffic:
     ego: EgoPath
     agents: list[Agent]
     junction: Junction | None
+    span: tuple[float, float]  # the stretch of road (s) the drive can see
 
 
 def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Traffic:
@@ -123,61 +125,52 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
         s = EGO_START_S + float(rng.uniform(15.0, 35.0 + 11.0 * duration))
         red_from = float(rng.uniform(-25.0, max(duration - 1.0, 0.0)))
         junction = Junction(s, red_from, red_from + float(rng.uniform(12.0, 45.0)))
-    agents: list[Agent] = []
     ego_lane = int(rng.integers(sec.lanes))
+    # the ego's lane first: where the ego is (a stop on its way may have held it back) places everyone else
+    lanes = [(1, ego_lane)] + [(dr, ln) for dr in (1, -1) for ln in range(sec.lanes) if (dr, ln) != (1, ego_lane)]
+    agents: list[Agent] = []
     ego: EgoPath | None = None
-    for direction in (1, -1):
-        for lane in range(sec.lanes):
-            d = -direction * sec.lane_centre(lane)
-            outer = lane == sec.lanes - 1
-            leader_type = "Cyclist" if outer and rng.random() < 0.12 else sample_vehicle_type(rng)
-            ahead = int(rng.integers(0, 5)) if rng.random() < 0.85 else 0
-            count = int(rng.integers(2, 10))
-            models = [sample_object(rng, leader_type)] + [
-                sample_object(rng, sample_vehicle_type(rng)) for _ in range(count)
-            ]
-            v0 = float(rng.uniform(3.0, 6.0)) if leader_type == "Cyclist" else float(rng.uniform(7.0, 13.5))
-            if direction == 1 and lane == ego_lane:
-                ahead = min(ahead, count)
-                lengths = (
-                    [m.size_lwh[0] for m in models[:ahead]] + [EGO_SIZE_LW[0]] + [m.size_lwh[0] for m in models[ahead:]]
-                )
-                motions = _platoon(
-                    rng, lengths, v0, junction, direction, t0, t1, anchor=(ahead, EGO_START_S), free_events=True
-                )
-                ego_motion = motions.pop(ahead)
-                weave = (
-                    float(rng.uniform(0.03, 0.15)),
-                    float(rng.uniform(60.0, 160.0)),
-                    float(rng.uniform(0, 2 * np.pi)),
-                )
-                ego = EgoPath(ego_motion, d + float(rng.normal(0, 0.1)), *weave)
-            else:
-                lengths = [m.size_lwh[0] for m in models]
-                start = EGO_START_S + float(rng.uniform(-20.0, 70.0))
-                motions = _platoon(rng, lengths, v0, junction, direction, t0, t1, anchor=(0, direction * start))
-            for model, motion in zip(models, motions, strict=True):
-                offset = d + float(rng.normal(0, 0.12))
-                agents.append(Agent(model, "driving", AlongRoad(motion, direction, offset)))
-        if sec.bike_lane > 0:
-            count = int(rng.integers(0, 3))
-            if count:
-                models = [sample_object(rng, "Cyclist") for _ in range(count)]
-                start = EGO_START_S + float(rng.uniform(-10.0, 60.0))
-                motions = _platoon(
-                    rng, [m.size_lwh[0] for m in models], float(rng.uniform(3.0, 6.5)), junction, direction, t0, t1,
-                    anchor=(0, direction * start), tau=(3.0, 12.0),
-                )  # fmt: skip
-                d = -direction * (sec.lanes_edge + sec.bike_lane / 2)
-                agents += [
-                    Agent(m, "driving", AlongRoad(mo, direction, d)) for m, mo in zip(models, motions, strict=True)
-                ]
+    ego_s = EGO_START_S
+    for direction, lane in lanes:
+        d = -direction * sec.lane_centre(lane)
+        outer = lane == sec.lanes - 1
+        leader_type = "Cyclist" if outer and rng.random() < 0.12 else sample_vehicle_type(rng)
+        count = int(rng.integers(2, 10))
+        models = [sample_object(rng, leader_type)] + [
+            sample_object(rng, sample_vehicle_type(rng)) for _ in range(count)
+        ]
+        v0 = float(rng.uniform(3.0, 6.0)) if leader_type == "Cyclist" else float(rng.uniform(7.0, 13.5))
+        if ego is None:
+            ahead = min(int(rng.integers(0, 5)) if rng.random() < 0.85 else 0, count)
+            lengths = [m.size_lwh[0] for m in models]
+            lengths.insert(ahead, EGO_SIZE_LW[0])
+            motions = _platoon(rng, lengths, v0, junction, 1, t0, t1, anchor=(ahead, EGO_START_S), free_events=True)
+            ego_motion = motions.pop(ahead)
+            weave = (float(rng.uniform(0.03, 0.15)), float(rng.uniform(60.0, 160.0)), float(rng.uniform(0, 2 * np.pi)))
+            ego = EgoPath(ego_motion, d + float(rng.normal(0, 0.1)), *weave)
+            ego_s = float(ego_motion.u(0.0))
+        else:
+            start = ego_s + float(rng.uniform(-20.0, 70.0))
+            anchor = (0, direction * start)
+            motions = _platoon(rng, [m.size_lwh[0] for m in models], v0, junction, direction, t0, t1, anchor=anchor)
+        for model, motion in zip(models, motions, strict=True):
+            agents.append(Agent(model, "driving", AlongRoad(motion, direction, d + float(rng.normal(0, 0.12)))))
     assert ego is not None
-    travel = float(ego.motion.u(duration) - ego.motion.u(0.0))
-    agents += _parked(rng, road, junction, travel)
-    people = _pedestrians(rng, road, junction, duration, travel)
+    for direction in (1, -1) if sec.bike_lane > 0 else ():
+        models = [sample_object(rng, "Cyclist") for _ in range(int(rng.integers(0, 3)))]
+        if models:
+            start = ego_s + float(rng.uniform(-10.0, 60.0))
+            lengths = [m.size_lwh[0] for m in models]
+            v0 = float(rng.uniform(3.0, 6.5))
+            motions = _platoon(rng, lengths, v0, junction, direction, t0, t1, (0, direction * start), tau=(3.0, 12.0))
+            d = -direction * (sec.lanes_edge + sec.bike_lane / 2)
+            agents += [Agent(m, "driving", AlongRoad(mo, direction, d)) for m, mo in zip(models, motions, strict=True)]
+    travel = float(ego.motion.u(duration)) - ego_s
+    span = (ego_s - 100.0, ego_s + travel + 250.0)
+    agents += _parked(rng, road, junction, ego_s, travel)
+    people = _pedestrians(rng, road, junction, duration, ego_s, travel)
     agents += _place_without_contact(rng, road, ego, agents, people, duration)
-    return Traffic(ego, agents, junction)
+    return Traffic(ego, agents, junction, span)
 
 
 def _platoon(
@@ -237,7 +230,9 @@ def _arrival(motion: Motion, u: float) -> float:
     return motion.delay + motion.profile.time_at(u - motion.offset)
 
 
-def _parked(rng: np.random.Generator, road: Road, junction: Junction | None, travel: float) -> list[Agent]:
+def _parked(
+    rng: np.random.Generator, road: Road, junction: Junction | None, ego_s: float, travel: float
+) -> list[Agent]:
     """Vehicles along both kerbs, facing the traffic of their side, clear of the crossing."""
     sec = road.section
     if sec.parking <= 0:
@@ -245,7 +240,7 @@ def _parked(rng: np.random.Generator, road: Road, junction: Junction | None, tra
     agents = []
     for direction in (1, -1):
         density = float(rng.uniform(0.3, 0.95))
-        s, end = EGO_START_S - 35.0 + float(rng.uniform(0, 6)), EGO_START_S + travel + 110.0
+        s, end = ego_s - 35.0 + float(rng.uniform(0, 6)), ego_s + travel + 110.0
         while s < end:
             if rng.random() > density:
                 s += float(rng.uniform(3.0, 15.0))
@@ -270,11 +265,11 @@ def _pavement_d(rng: np.random.Generator, road: Road, side: int) -> float:
 
 
 def _pedestrians(
-    rng: np.random.Generator, road: Road, junction: Junction | None, duration: float, travel: float
+    rng: np.random.Generator, road: Road, junction: Junction | None, duration: float, ego_s: float, travel: float
 ) -> list[list[Agent]]:
     """Candidates for each pedestrian (or crossing cyclist): a list of alternatives, tried in turn."""
     t0, t1 = -HISTORY_S, duration + 1.0
-    lo, hi = EGO_START_S - 10.0, EGO_START_S + travel + 70.0
+    lo, hi = ego_s - 10.0, ego_s + travel + 70.0
     people: list[list[Agent]] = []
 
     def walker() -> Agent:
@@ -333,7 +328,7 @@ def _place_without_contact(
     """Keep, for each person, the first candidate that touches no one (ego included) at any checked instant."""
     times = np.arange(0.0, duration + _CHECK_DT, _CHECK_DT)
     x, y, yaw = ego.planar(road, times)
-    ego_track = Track(x, y, yaw, ego.speed(times))
+    ego_track = Track(x, y, yaw, ego.speed(road, times))
     footprints = [(ego_track, EGO_SIZE_LW)] + [(a.placement.at(road, times), a.model.size_lwh[:2]) for a in placed]
     kept = []
     for candidates in people:

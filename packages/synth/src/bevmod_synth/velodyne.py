@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from bevmod_synth.objects import REFLECTANCE
-from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, local_normals
+from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals
 from bevmod_synth.textures import ground_albedo
 
 ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.8, 32)])
@@ -45,64 +45,62 @@ class Velodyne:
         dirs = self.dirs @ R.T
         T_velo_map = np.linalg.inv(T_map_velo)
         rects = self._windows(prims.corners() @ T_velo_map[:3, :3].T + T_velo_map[:3, 3])
-        hits = cast(origin, dirs, prims, rects, MAX_RANGE_M)
+        hits = cast(origin, dirs, prims, rects, np.full(dirs.shape[:2], MAX_RANGE_M))
         keep = (hits.prim != NO_HIT) & (hits.t < MAX_RANGE_M)
         rng = np.random.default_rng(np.random.SeedSequence(list(seed)))
         keep &= rng.random(keep.shape) >= DROPOUT
-        t = hits.t[keep] + rng.normal(0, RANGE_NOISE_M, int(keep.sum()))
+        t_true = hits.t[keep]
         prim = hits.prim[keep]
-        local_dirs = self.dirs[keep]
-        reflect = np.empty(len(t))
-        points_map = origin + hits.t[keep][:, None] * dirs[keep]
-        on_ground = prim == GROUND
-        if on_ground.any():
-            s, d = road.to_road(points_map[on_ground, 0], points_map[on_ground, 1])
-            _, r = ground_albedo(s, d, road.section, crossing_s, texture_seed)
-            reflect[on_ground] = r * (0.4 + 0.6 * np.abs(dirs[keep][on_ground, 2]))
-        for p in np.unique(prim[~on_ground]):
-            m = prim == p
-            Rp, cp = prims.rotation[p], prims.centre[p]
-            local = (points_map[m] - cp) @ Rp
-            n = local_normals(int(prims.kind[p]), local, prims.half[p]) @ Rp.T
-            incidence = np.abs(np.einsum("ij,ij->i", n, dirs[keep][m]))
-            reflect[m] = REFLECTANCE[int(prims.material[p])] * (0.5 + 0.5 * incidence)
+        map_dirs = dirs[keep]
+        points_map = origin + t_true[:, None] * map_dirs
+        reflect = np.empty(len(t_true))
+        for label, idx in groups(prim):
+            if label == GROUND:
+                s, d = road.to_road(points_map[idx, 0], points_map[idx, 1])
+                _, r = ground_albedo(s, d, road.section, crossing_s, texture_seed)
+                reflect[idx] = r * (0.4 + 0.6 * np.abs(map_dirs[idx, 2]))
+                continue
+            Rp, cp = prims.rotation[label], prims.centre[label]
+            local = (points_map[idx] - cp) @ Rp
+            n = local_normals(int(prims.kind[label]), local, prims.half[label]) @ Rp.T
+            incidence = np.abs(np.einsum("ij,ij->i", n, map_dirs[idx]))
+            reflect[idx] = REFLECTANCE[int(prims.material[label])] * (0.5 + 0.5 * incidence)
         reflect = np.clip(reflect + rng.normal(0, 0.02, len(reflect)), 0.0, 0.99)
-        xyz = local_dirs * t[:, None]
+        xyz = self.dirs[keep] * (t_true + rng.normal(0, RANGE_NOISE_M, len(t_true)))[:, None]
         return np.c_[xyz, reflect].astype(np.float32)
 
     def _windows(self, corners_velo: np.ndarray) -> list[list[tuple[int, int, int, int]]]:
         """Per solid, the (beam, column) windows its bounding box can cover, split at the seam behind."""
         cols = len(self.azimuth)
         step = 2 * np.pi / cols
+        centre = corners_velo.mean(axis=1)
+        radius = np.linalg.norm(corners_velo[:, :, :2] - centre[:, None, :2], axis=2).max(axis=1)
+        rho = np.hypot(centre[:, 0], centre[:, 1])
+        z0, z1 = corners_velo[:, :, 2].min(axis=1), corners_velo[:, :, 2].max(axis=1)
+        near, far = np.maximum(rho - radius, 0.05), rho + radius
+        # elevation bounds that hold for any point of the box: highest seen from nearest, lowest likewise
+        top = np.arctan2(z1, np.where(z1 > 0, near, far)) + 1e-3
+        bottom = np.arctan2(z0, np.where(z0 < 0, near, far)) - 1e-3
+        descending = self.elevation[::-1]
+        r0 = len(descending) - np.searchsorted(descending, top, side="right")
+        r1 = len(descending) - np.searchsorted(descending, bottom, side="left")
+        mid = np.arctan2(centre[:, 1], centre[:, 0])
+        rel = np.mod(np.arctan2(corners_velo[:, :, 1], corners_velo[:, :, 0]) - mid[:, None] + np.pi, 2 * np.pi) - np.pi
+        c0 = np.floor((mid + rel.min(axis=1) + np.pi) / step).astype(int) - 1
+        c1 = np.ceil((mid + rel.max(axis=1) + np.pi) / step).astype(int) + 1
+        around = rho <= radius  # the sensor is inside the box's footprint circle: all around
+        far_away = rho - radius > MAX_RANGE_M
         windows: list[list[tuple[int, int, int, int]]] = []
-        for box in corners_velo:
-            centre = box.mean(axis=0)
-            radius = np.max(np.linalg.norm(box[:, :2] - centre[:2], axis=1))
-            rho = np.hypot(*centre[:2])
-            if rho - radius > MAX_RANGE_M:
+        for p in range(len(corners_velo)):
+            a, b, lo, hi = int(r0[p]), int(r1[p]), int(c0[p]), int(c1[p])
+            if far_away[p] or a >= b:
                 windows.append([])
-                continue
-            z0, z1 = box[:, 2].min(), box[:, 2].max()
-            near, far = max(rho - radius, 0.05), rho + radius
-            top = np.arctan2(z1, near if z1 > 0 else far)
-            bottom = np.arctan2(z0, near if z0 < 0 else far)
-            rows = np.flatnonzero((self.elevation <= top + 1e-3) & (self.elevation >= bottom - 1e-3))
-            if not len(rows):
-                windows.append([])
-                continue
-            r0, r1 = int(rows[0]), int(rows[-1]) + 1
-            if rho <= radius:  # the sensor is inside the box's footprint circle: all around
-                windows.append([(r0, r1, 0, cols)])
-                continue
-            mid = np.arctan2(centre[1], centre[0])
-            rel = np.mod(np.arctan2(box[:, 1], box[:, 0]) - mid + np.pi, 2 * np.pi) - np.pi
-            lo, hi = mid + rel.min(), mid + rel.max()
-            c0 = int(np.floor((lo + np.pi) / step)) - 1
-            c1 = int(np.ceil((hi + np.pi) / step)) + 1
-            if c0 < 0:
-                windows.append([(r0, r1, 0, c1), (r0, r1, cols + c0, cols)])
-            elif c1 > cols:
-                windows.append([(r0, r1, c0, cols), (r0, r1, 0, c1 - cols)])
+            elif around[p] or hi - lo >= cols:
+                windows.append([(a, b, 0, cols)])
+            elif lo < 0:
+                windows.append([(a, b, 0, hi), (a, b, cols + lo, cols)])
+            elif hi > cols:
+                windows.append([(a, b, lo, cols), (a, b, 0, hi - cols)])
             else:
-                windows.append([(r0, r1, c0, c1)])
+                windows.append([(a, b, lo, hi)])
         return windows

@@ -1,0 +1,37 @@
+"""Small synthetic drives, written once per test session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bevmod_synth import SynthConfig, generate
+
+# 2 drives x 12 frames at a quarter of KITTI's size, every sensor and the flow, tracklets without noise
+EXACT = SynthConfig(drives=2, frames=12, seed=7, image_size=(310, 94), write_flow=True, annotation_noise=0.0)
+NOISY = SynthConfig(drives=1, frames=12, seed=7, image_size=(160, 48), write_velodyne=False)
+
+
+@pytest.fixture(scope="session")
+def exact_config() -> SynthConfig:
+    return EXACT
+
+
+@pytest.fixture(scope="session")
+def noisy_config() -> SynthConfig:
+    return NOISY
+
+
+@pytest.fixture(scope="session")
+def exact_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth_exact")
+    generate(root, EXACT)
+    return root
+
+
+@pytest.fixture(scope="session")
+def noisy_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth_noisy")
+    generate(root, NOISY)
+    return root
