@@ -62,10 +62,9 @@ def test_vehicle_starting_from_a_queue_is_static_then_moving():
     truth_speed = accel * run
     xy = np.stack([0.5 * accel * run**2, np.zeros(n)], axis=1) + rng.normal(0, 0.03, (n, 2))
     moving = decide_motion(t, xy, CONFIG).moving
-    truth = truth_speed > CONFIG.static_speed_mps
-    assert not moving[t < start_s].any()
     assert moving[truth_speed > 1.0].all()
-    assert (moving != truth).sum() <= 2  # the boundary may be off by a frame or two, no more
+    # The start is placed where the vehicle starts, not where its speed crosses a threshold: one frame at most off.
+    assert (moving != (truth_speed > 0)).sum() <= 1
 
 
 def test_vehicle_stopping_at_a_light_and_going_again():

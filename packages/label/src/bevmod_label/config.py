@@ -21,9 +21,9 @@ class LabelConfig:
     window_s: float = 1.0  # span of the window the speed is measured over
     moving_speed_mps: float = 1.0  # a run of frames is moving only if its speed exceeds this somewhere ...
     static_speed_mps: float = 0.5  # ... and it extends over every neighbouring frame faster than this
-    min_static_gap_s: float = 0.3  # a static stretch shorter than this between moving stretches is moving
+    min_static_gap_s: float = 0.5  # a static stretch shorter than this between moving stretches is moving
     static_track_extent_m: float = 1.0  # a track whose smoothed path fits in this many metres is static throughout
-    short_track_displacement_m: float = 1.0  # a track shorter than the window moves only if it covers this much
+    short_track_displacement_m: float = 0.5  # a track shorter than the window moves only if it covers this much
     near_plane_m: float = 0.1  # the camera's near plane for the field-of-view test and front-view projection
 
     def __post_init__(self) -> None:

@@ -6,7 +6,8 @@ The rules, in the order they apply (README, "Moving or static"):
 1. A track of one frame carries no motion evidence: static (``single_frame``).
 2. A track shorter than the window is decided as a whole: moving iff it covers
    ``short_track_displacement_m`` at more than ``moving_speed_mps`` (``short_track``).
-3. A track whose smoothed path fits in ``static_track_extent_m`` is static
+3. A track whose smoothed path fits in ``static_track_extent_m``, and covers
+   that at less than ``static_speed_mps`` over the track's duration, is static
    throughout, however much its boxes jitter frame to frame (``static_track``).
 4. Otherwise each frame gets a windowed speed: the distance between the median
    position of the half-window before it and of the half-window after it,
@@ -15,7 +16,8 @@ The rules, in the order they apply (README, "Moving or static"):
    Hysteresis as in Canny's edge linking: a run of frames faster than
    ``static_speed_mps`` is moving if it is faster than ``moving_speed_mps``
    somewhere; static gaps shorter than ``min_static_gap_s`` between moving
-   runs are filled (``window``).
+   runs are filled; each start and stop is then moved to where a uniformly
+   accelerating fit of the positions around it puts it (``window``).
 """
 
 from __future__ import annotations
@@ -46,7 +48,9 @@ def windowed_speed(times_s: np.ndarray, xy: np.ndarray, window_s: float) -> np.n
     """Per frame: |median xy after - median xy before| / (median time after - median time before).
 
     The halves are the frames within ``window_s / 2`` before and after the frame
-    (both include it); at a track's ends they shrink to what the track has.
+    (both include it). Within half a window of a track's ends a half would be
+    cut short, which amplifies the noise; there the speed of the nearest frame
+    with a whole window is used instead.
     """
     n = len(times_s)
     half = window_s / 2
@@ -58,6 +62,10 @@ def windowed_speed(times_s: np.ndarray, xy: np.ndarray, window_s: float) -> np.n
         dt = np.median(times_s[after]) - np.median(times_s[before])
         if dt > 0:
             speed[i] = np.linalg.norm(np.median(xy[after], axis=0) - np.median(xy[before], axis=0)) / dt
+    whole = np.flatnonzero((times_s - times_s[0] >= half - 1e-6) & (times_s[-1] - times_s >= half - 1e-6))
+    if len(whole):
+        speed[: whole[0]] = speed[whole[0]]
+        speed[whole[-1] + 1 :] = speed[whole[-1]]
     return speed
 
 
@@ -92,6 +100,71 @@ def fill_short_gaps(moving: np.ndarray, times_s: np.ndarray, min_gap_s: float) -
     return moving
 
 
+def refine_boundaries(times_s: np.ndarray, xy: np.ndarray, moving: np.ndarray, span_s: float) -> np.ndarray:
+    """Place each start and stop of a motion where a uniformly accelerating model says it happens.
+
+    The windowed speed crosses a threshold a few frames after a vehicle starts
+    (or before it stops). Around each boundary between a static and a moving
+    run, the positions within ``span_s`` on each side are projected on the
+    direction of motion and fitted with ``s(t) = c · max(0, t - t0)²`` (at rest,
+    then accelerating; mirrored in time for a stop); frames past ``t0`` are
+    moving. Where the fit has nothing to stand on (fewer than two frames on a
+    side, no motion), the boundary stays.
+    """
+    moving = moving.copy()
+    n = len(moving)
+    for start, stop in _runs(moving):
+        for boundary, rest, motion in ((start, -1, 1), (stop - 1, 1, -1)):
+            # rest side: the static frames beyond the boundary; motion side: the run's frames from it
+            if not 0 <= boundary + rest < n:
+                continue
+            rest_idx = _side(times_s, moving, boundary + rest, rest, span_s, want=False)
+            move_idx = _side(times_s, moving, boundary, motion, span_s, want=True)
+            if len(rest_idx) < 2 or len(move_idx) < 2:
+                continue
+            t0 = _fit_start(times_s, xy, rest_idx, move_idx, forward=motion > 0)
+            if t0 is None:
+                continue
+            idx = np.concatenate([rest_idx, move_idx])
+            moving[idx] = times_s[idx] > t0 if motion > 0 else times_s[idx] < t0
+    return moving
+
+
+def _side(times_s: np.ndarray, moving: np.ndarray, i: int, step: int, span_s: float, want: bool) -> np.ndarray:
+    """Indices from ``i`` in direction ``step`` while the state is ``want`` and within ``span_s`` of frame ``i``."""
+    out = []
+    j = i
+    while 0 <= j < len(moving) and moving[j] == want and abs(times_s[j] - times_s[i]) <= span_s + 1e-9:
+        out.append(j)
+        j += step
+    return np.array(sorted(out), dtype=int)
+
+
+def _fit_start(
+    times_s: np.ndarray, xy: np.ndarray, rest_idx: np.ndarray, move_idx: np.ndarray, forward: bool
+) -> float | None:
+    """Least-squares ``t0`` of ``s = c · max(0, ±(t - t0))²`` over the rest and motion frames, or None."""
+    p_rest = np.median(xy[rest_idx], axis=0)
+    far = move_idx[-1] if forward else move_idx[0]
+    direction = xy[far] - p_rest
+    length = float(np.linalg.norm(direction))
+    if length < 1e-6:
+        return None
+    idx = np.concatenate([rest_idx, move_idx])
+    t = times_s[idx]
+    s = (xy[idx] - p_rest) @ (direction / length)
+    sign = 1.0 if forward else -1.0
+    candidates = np.linspace(t.min(), t.max(), 8 * len(idx) + 1)
+    g = np.clip(sign * (t[None, :] - candidates[:, None]), 0, None) ** 2  # (candidates, frames)
+    norm = (g * g).sum(axis=1)
+    ok = norm > 0
+    c = np.where(ok, (g * s).sum(axis=1) / np.where(ok, norm, 1), 0)
+    residual = ((s[None, :] - c[:, None] * g) ** 2).sum(axis=1)
+    residual[~ok | (c <= 0)] = np.inf
+    best = int(np.argmin(residual))
+    return float(candidates[best]) if np.isfinite(residual[best]) else None
+
+
 def decide_motion(times_s: np.ndarray, xy: np.ndarray, config: LabelConfig) -> MotionDecision:
     """The motion decision for one track: ``times_s`` (n,) increasing, ``xy`` (n, 2) world ground positions."""
     times_s = np.asarray(times_s, dtype=np.float64)
@@ -109,10 +182,12 @@ def decide_motion(times_s: np.ndarray, xy: np.ndarray, config: LabelConfig) -> M
         elapsed = float(np.median(times_s[late]) - np.median(times_s[early]))
         moves = displacement >= config.short_track_displacement_m and displacement > config.moving_speed_mps * elapsed
         return MotionDecision(np.full(n, moves), speed, "short_track")
-    if smoothed_extent(times_s, xy, config.window_s) < config.static_track_extent_m:
+    extent = smoothed_extent(times_s, xy, config.window_s)
+    if extent < config.static_track_extent_m and extent / duration < config.static_speed_mps:
         return MotionDecision(np.zeros(n, dtype=bool), speed, "static_track")
     moving = hysteresis(speed, config.moving_speed_mps, config.static_speed_mps)
     moving = fill_short_gaps(moving, times_s, config.min_static_gap_s)
+    moving = refine_boundaries(times_s, xy, moving, config.window_s)
     return MotionDecision(moving, speed, "window")
 
 
