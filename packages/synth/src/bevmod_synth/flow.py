@@ -4,8 +4,9 @@ Every pixel of frame t-1 sees a surface point; that point moves with its
 object (or stays, for scenery and ground) to frame t and is projected with the
 camera pose at t: the difference is the flow. Sky pixels are directions at
 infinity and move by the camera's rotation only. A pixel is valid where its
-point lands inside frame t and is what frame t shows there (same object, same
-depth within 1 % + 5 cm): KITTI's "non-occluded" flow.
+point lands inside frame t and is what frame t shows there (the same object,
+and a depth within 1 % + 5 cm of the nearest pixel's, plus the depth step to
+that pixel's neighbours): KITTI's "non-occluded" flow.
 
 Files, per frame t >= 1 of a drive (``flow/<t:010d>...``):
 
@@ -68,9 +69,21 @@ def flow_ground_truth(
     to_solid = inside & ~sky
     r, c = row[to_solid], col[to_solid]
     same_surface = after.owner[r, c] == before.owner.reshape(-1)[to_solid]
-    tolerance = 0.01 * depth[to_solid] + 0.05
+    tolerance = (0.01 * depth[to_solid] + 0.05) + _depth_step(after)[r, c]  # rounding to a pixel moves this much
     valid[to_solid] = ~after.sky[r, c] & same_surface & (np.abs(after.depth[r, c] - depth[to_solid]) < tolerance)
     return flow.reshape(h, w, 2).astype(np.float32), valid.reshape(h, w)
+
+
+def _depth_step(shot: CameraFrame) -> np.ndarray:
+    """How much the depth changes to a neighbouring pixel, per pixel (large on far ground, at edges)."""
+    depth = np.where(shot.sky, 1e6, shot.depth)
+    step = np.zeros_like(depth)
+    dv, du = np.abs(np.diff(depth, axis=0)), np.abs(np.diff(depth, axis=1))
+    step[1:] = np.maximum(step[1:], dv)
+    step[:-1] = np.maximum(step[:-1], dv)
+    step[:, 1:] = np.maximum(step[:, 1:], du)
+    step[:, :-1] = np.maximum(step[:, :-1], du)
+    return step
 
 
 def write_flo(path: Path, flow: np.ndarray) -> None:

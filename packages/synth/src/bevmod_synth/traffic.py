@@ -122,8 +122,9 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
     t0, t1 = -HISTORY_S, duration + 1.0
     junction = None
     if rng.random() < 0.7:
-        s = EGO_START_S + float(rng.uniform(15.0, 35.0 + 11.0 * duration))
-        red_from = float(rng.uniform(-25.0, max(duration - 1.0, 0.0)))
+        # ahead of where the ego would be, at most as far as it would drive; red around the time it gets there
+        s = EGO_START_S + float(rng.uniform(10.0, 25.0 + 8.0 * duration))
+        red_from = float(rng.uniform(-20.0, max(0.7 * duration, 0.0)))
         junction = Junction(s, red_from, red_from + float(rng.uniform(12.0, 45.0)))
     ego_lane = int(rng.integers(sec.lanes))
     # the ego's lane first: where the ego is (a stop on its way may have held it back) places everyone else
