@@ -10,6 +10,7 @@ and truncation never remove an object; they are kept in the record.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -29,27 +30,27 @@ class ObjectBox:
     T_cam_box: np.ndarray  # box frame (x along length, y along width, z up, origin at the bottom centre) -> camera 2
     T_velo_box: np.ndarray  # the same box frame -> Velodyne
 
-    @property
+    @cached_property
     def corners_cam(self) -> np.ndarray:
         """(8, 3) corners; the first four are the bottom face, in polygon order."""
         return transform_points(self.T_cam_box, box_corners(np.array(self.size_lwh)))
 
-    @property
+    @cached_property
     def footprint_xz(self) -> np.ndarray:
         """(4, 2) bottom face in the camera-2 xz-plane (the BEV plane), in polygon order."""
         return self.corners_cam[:4][:, [0, 2]]
 
-    @property
+    @cached_property
     def center_cam(self) -> np.ndarray:
         return transform_points(self.T_cam_box, np.array([[0.0, 0.0, self.size_lwh[2] / 2]]))[0]
 
-    @property
+    @cached_property
     def yaw_cam(self) -> float:
         """KITTI's rotation_y: 0 when the box's length points along camera x, positive turning x towards -z."""
         heading = self.T_cam_box[:3, 0]
         return float(np.arctan2(-heading[2], heading[0]))
 
-    @property
+    @cached_property
     def distance_m(self) -> float:
         c = self.center_cam
         return float(np.hypot(c[0], c[2]))

@@ -53,15 +53,12 @@ def windowed_speed(times_s: np.ndarray, xy: np.ndarray, window_s: float) -> np.n
     with a whole window is used instead.
     """
     n = len(times_s)
+    first, last = _window_bounds(times_s, window_s)
+    own = np.arange(n)
+    dt = _medians(times_s, own, last) - _medians(times_s, first, own + 1)
+    displacement = np.linalg.norm(_medians(xy, own, last) - _medians(xy, first, own + 1), axis=1)
+    speed = np.where(dt > 0, displacement / np.where(dt > 0, dt, 1.0), 0.0)
     half = window_s / 2
-    first = np.searchsorted(times_s, times_s - half - 1e-9, side="left")
-    last = np.searchsorted(times_s, times_s + half + 1e-9, side="right")
-    speed = np.zeros(n)
-    for i in range(n):
-        before, after = slice(first[i], i + 1), slice(i, last[i])
-        dt = np.median(times_s[after]) - np.median(times_s[before])
-        if dt > 0:
-            speed[i] = np.linalg.norm(np.median(xy[after], axis=0) - np.median(xy[before], axis=0)) / dt
     whole = np.flatnonzero((times_s - times_s[0] >= half - 1e-6) & (times_s[-1] - times_s >= half - 1e-6))
     if len(whole):
         speed[: whole[0]] = speed[whole[0]]
@@ -71,10 +68,8 @@ def windowed_speed(times_s: np.ndarray, xy: np.ndarray, window_s: float) -> np.n
 
 def smoothed_extent(times_s: np.ndarray, xy: np.ndarray, window_s: float) -> float:
     """Diagonal of the bounding box of the path after a running median over ``window_s``."""
-    half = window_s / 2
-    first = np.searchsorted(times_s, times_s - half - 1e-9, side="left")
-    last = np.searchsorted(times_s, times_s + half + 1e-9, side="right")
-    smooth = np.stack([np.median(xy[a:b], axis=0) for a, b in zip(first, last, strict=True)])
+    first, last = _window_bounds(times_s, window_s)
+    smooth = _medians(xy, first, last)
     return float(np.linalg.norm(smooth.max(axis=0) - smooth.min(axis=0)))
 
 
@@ -189,6 +184,24 @@ def decide_motion(times_s: np.ndarray, xy: np.ndarray, config: LabelConfig) -> M
     moving = fill_short_gaps(moving, times_s, config.min_static_gap_s)
     moving = refine_boundaries(times_s, xy, moving, config.window_s)
     return MotionDecision(moving, speed, "window")
+
+
+def _window_bounds(times_s: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, [first, last) of the frames within ``window_s / 2`` of it."""
+    half = window_s / 2
+    first = np.searchsorted(times_s, times_s - half - 1e-9, side="left")
+    last = np.searchsorted(times_s, times_s + half + 1e-9, side="right")
+    return first, last
+
+
+def _medians(values: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """Row i: the median of ``values[first[i]:last[i]]`` along the first axis (all rows at once)."""
+    width = int((last - first).max())
+    idx = first[:, None] + np.arange(width)[None, :]
+    outside = idx >= last[:, None]
+    gathered = values[np.minimum(idx, len(values) - 1)].astype(np.float64)
+    gathered[outside] = np.nan
+    return np.nanmedian(gathered, axis=1)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
