@@ -4,8 +4,10 @@
     python benchmarks/bench_model.py --quick    # batch 1 only, one timed pass: a first look in a few minutes
     python benchmarks/bench_model.py --variants flow-learned flow-lift
 
-Latency is the median wall time of a forward pass over random inputs, after
-a warm-up pass, for the four combinations of memory format (NCHW or
+Latency is the best wall time of a forward pass over random inputs (3
+passes at batch 1, one at batch 16, after a warm-up pass; the best, not the
+median, because the CPU is shared and others' work only ever adds), for the
+four combinations of memory format (NCHW or
 channels_last) and autograd mode (``torch.no_grad`` or ``torch.inference_mode``).
 FLOPs are counted by ``torch.utils.flop_counter.FlopCounterMode`` at batch 1
 (a multiply-add is 2 FLOPs; grid_sample, pooling and scatter_add are not
@@ -18,7 +20,6 @@ import argparse
 import contextlib
 import os
 import platform
-import statistics
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -88,7 +89,9 @@ def gflops(model: BEVModNet, inputs: tuple[torch.Tensor, ...]) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def median_seconds(run: Callable[[], object], iterations: int, synchronize: Callable[[], None] = lambda: None) -> float:
+def pass_seconds(
+    run: Callable[[], object], iterations: int, synchronize: Callable[[], None] = lambda: None
+) -> list[float]:
     run()  # warm-up: allocation, oneDNN/cuDNN algorithm choice
     synchronize()
     times = []
@@ -97,7 +100,7 @@ def median_seconds(run: Callable[[], object], iterations: int, synchronize: Call
         run()
         synchronize()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return times
 
 
 @contextlib.contextmanager
@@ -136,7 +139,7 @@ def main() -> None:
                     )
                     for inference in (False, True):
                         with autograd_mode(inference):
-                            cells.append(median_seconds(run, iterations))
+                            cells.append(min(pass_seconds(run, iterations)))
                 row = f"{name:16} {size[0]:>4}x{size[1]:<4} {parameters(model) / 1e6:>6.1f}M {flops:>6.1f} {batch:>5}"
                 print(row, *(f"{t * 1000:>12.0f} ms" for t in cells), f"  {batch / min(cells):>8.2f}", flush=True)
 

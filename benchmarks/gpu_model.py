@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import statistics
 import sys
 import time
 from collections.abc import Iterator
@@ -31,8 +32,8 @@ from bench_model import (
     forward_of,
     gflops,
     machine,
-    median_seconds,
     parameters,
+    pass_seconds,
     random_inputs,
 )
 
@@ -87,7 +88,9 @@ def main() -> None:
                         with precision(mode):
                             for _ in range(4):  # more warm-up than on the CPU: cuDNN tries its algorithms
                                 run()
-                            seconds[mode] = median_seconds(run, args.iterations, torch.cuda.synchronize)
+                            seconds[mode] = statistics.median(
+                                pass_seconds(run, args.iterations, torch.cuda.synchronize)
+                            )
                 peak = torch.cuda.max_memory_allocated() / 2**30
                 print(
                     f"{name:16} {size[0]:>4}x{size[1]:<4} {parameters(model) / 1e6:>6.1f}M {flops:>6.1f} {batch:>5} "

@@ -81,7 +81,10 @@ class ModelConfig:
         if not self.camera_height > 0 or not abs(self.pitch) < math.pi / 4:
             raise ConfigError(f"camera height {self.camera_height} m must be > 0, |pitch| {self.pitch} rad < pi/4")
         if self.encoder_width < 1 or len(self.decoder_widths) != 5 or min(self.decoder_widths) < 1:
-            raise ConfigError(f"encoder width {self.encoder_width}, decoder widths {self.decoder_widths}: need 5 > 0")
+            raise ConfigError(
+                f"encoder width {self.encoder_width}, decoder widths {self.decoder_widths}: "
+                "need an encoder width of at least 1 and five decoder widths of at least 1"
+            )
         if self.lift_depth_bins < 2:
             raise ConfigError(f"lift depth bins {self.lift_depth_bins} must be at least 2")
 
