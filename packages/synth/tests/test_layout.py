@@ -8,8 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from bevmod_core.geometry import make_transform, rot_x, rot_y, transform_points
 from bevmod_core.kitti import find_drives, read_calibration
-from bevmod_synth.calibration import calibration_texts
+from bevmod_synth.calibration import IMU_HEIGHT_M, calibration_texts
 
 pykitti = pytest.importorskip("pykitti")
 
@@ -65,11 +66,17 @@ def test_readers_load_everything(exact_root, exact_config):
         assert len(drive.tracklets) == len(truth["objects"]) > 0
 
 
-def test_velodyne_sees_the_ground_at_the_sensor_height(exact_root):
-    scan = find_drives(exact_root)[0].velodyne(0)
-    near = np.hypot(scan[:, 0], scan[:, 1]) < 12
-    ground_z = np.median(scan[near, 2])
-    assert ground_z == pytest.approx(-1.73, abs=0.05)  # KITTI's Velodyne is 1.73 m above the road
+def test_velodyne_sees_the_road_where_the_poses_put_it(exact_root):
+    """In the level frame of the IMU (OXTS roll and pitch undone) the road is 0.93 m below it, flat."""
+    drive = find_drives(exact_root)[0]
+    for frame in (0, 7):
+        scan = drive.velodyne(frame)
+        roll, pitch = drive.oxts[frame, 3:5]
+        T_level_imu = make_transform(rot_y(pitch) @ rot_x(roll), np.zeros(3))
+        points = transform_points(T_level_imu @ drive.calibration.T_imu_velo, scan[:, :3])
+        near = np.hypot(points[:, 0], points[:, 1]) < 15
+        on_road = np.abs(points[near, 2] + IMU_HEIGHT_M) < 0.06  # 2 cm of range noise
+        assert on_road.mean() > 0.5
     elevation = np.degrees(np.arctan2(scan[:, 2], np.hypot(scan[:, 0], scan[:, 1])))
     assert elevation.min() > -25.0 and elevation.max() < 2.5
 

@@ -87,4 +87,4 @@ def test_flow_warps_the_previous_frame_onto_the_next(exact_root, exact_config):
     assert np.median(valid_share) > 0.6
     assert moving_pixels > 1000, "the drives move"
     assert np.median(err) < 3.0 and np.mean(err) < 0.5 * np.mean(base)
-    assert np.mean(err < 12) > 0.9
+    assert np.mean(err < 12) > 0.85

@@ -35,7 +35,7 @@ def test_behaviours_across_drives(scenes):
                 seen.add("slow cyclist" if track.speed.max() < 7 else "cyclist")
             else:
                 seen.add(f"{kind} {agent.behaviour}")
-        ego_speed = scene.traffic.ego.speed(scene.road, scene.times)
+        ego_speed = scene.traffic.ego.speed(scene.times)
         if (ego_speed == 0).any():
             seen.add("ego stops")
         if ego_speed.max() > 8:

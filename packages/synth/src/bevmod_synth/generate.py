@@ -223,7 +223,7 @@ def ground_truth(scene: DriveScene, annotations: list[Annotation], config: Synth
         "image_size": list(config.image_size),
         "timestamps_ns": [int(v) for v in scene.timestamps_ns],
         "ego_poses": [[float(v) for v in T.reshape(-1)] for T in T_world_imu(scene.T_map_imu)],
-        "ego_speed_mps": [float(v) for v in scene.traffic.ego.speed(scene.road, scene.times)],
+        "ego_speed_mps": [float(v) for v in scene.traffic.ego.speed(scene.times)],
         "objects": objects,
         "seed": config.seed,
         "config": config.to_dict(),

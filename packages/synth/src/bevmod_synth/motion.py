@@ -121,12 +121,14 @@ class Track:
 
 
 def along_road(road: Road, motion: Motion, direction: int, d: float, times: np.ndarray) -> Track:
-    """Following the road at offset ``d``; ``direction`` +1 towards increasing s, -1 against it."""
-    s = direction * motion.u(times)
+    """Following the road at offset ``d``; ``direction`` +1 towards increasing s, -1 against it.
+
+    The motion's distance is along the object's own parallel to the centreline (see `Road.lane_u`).
+    """
+    s = road.lane_s(direction * motion.u(times), d)
     x, y, heading = road.place(s, np.full_like(s, d))
     yaw = heading if direction > 0 else heading + np.pi
-    # the motion runs along the centreline; off it, a curve is longer outside and shorter inside
-    return Track(x, y, _wrap(yaw), motion.speed(times) * (1.0 - road.curvature(s) * d))
+    return Track(x, y, _wrap(yaw), motion.speed(times))
 
 
 def across_road(road: Road, s: float, motion: Motion, direction: int, d_start: float, times: np.ndarray) -> Track:

@@ -117,6 +117,25 @@ class Road:
         d = np.asarray(d, dtype=np.float64)
         return x - d * np.sin(heading), y + d * np.cos(heading), heading
 
+    def _lane_breaks(self, d: float) -> np.ndarray:
+        """Arc length, along the parallel at offset ``d``, at each segment boundary (0 at s = 0)."""
+        lengths = [seg.length * (1.0 - seg.curvature * d) for seg in self.segments]
+        return np.concatenate([[0.0], np.cumsum(lengths)])
+
+    def lane_u(self, s: np.ndarray | float, d: float) -> np.ndarray:
+        """Distance travelled from s = 0 to ``s`` along the parallel at offset ``d`` (longer outside a curve)."""
+        s = np.asarray(s, dtype=np.float64)
+        breaks = self._lane_breaks(d)
+        u = np.interp(s, self._offsets, breaks)
+        return np.where(s < 0, s, np.where(s > self.length, breaks[-1] + s - self.length, u))  # straight ends
+
+    def lane_s(self, u: np.ndarray | float, d: float) -> np.ndarray:
+        """Inverse of `lane_u`: the centreline's s where the parallel at ``d`` has come ``u`` metres."""
+        u = np.asarray(u, dtype=np.float64)
+        breaks = self._lane_breaks(d)
+        s = np.interp(u, breaks, self._offsets)
+        return np.where(u < 0, u, np.where(u > breaks[-1], self.length + u - breaks[-1], s))
+
     def curvature(self, s: np.ndarray | float) -> np.ndarray:
         s = np.atleast_1d(np.asarray(s, dtype=np.float64))
         index = np.clip(np.searchsorted(self._offsets, s, side="right") - 1, 0, len(self.segments) - 1)

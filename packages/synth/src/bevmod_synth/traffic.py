@@ -36,9 +36,9 @@ class Junction:
     red_until: float
     stop_gap: float = 3.5  # m from the crossing's centre to each stop line
 
-    def stop_line_u(self, direction: int) -> float:
-        """The stop line in the path coordinate u = direction * s of traffic going ``direction``."""
-        return direction * self.s - self.stop_gap
+    def stop_line_s(self, direction: int) -> float:
+        """Where traffic going ``direction`` (+1 towards increasing s) stops, on the centreline."""
+        return self.s - direction * self.stop_gap
 
 
 @dataclass(frozen=True)
@@ -96,16 +96,16 @@ class EgoPath:
 
     def planar(self, road: Road, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, yaw) of the ego at ``times``: yaw is the heading of its path, weave included."""
-        s = self.motion.u(times)
+        s = road.lane_s(self.motion.u(times), self.d)
         k = 2 * np.pi / self.weave_wavelength
         d = self.d + self.weave_amplitude * np.sin(k * s + self.weave_phase)
         slope = self.weave_amplitude * k * np.cos(k * s + self.weave_phase)
         x, y, heading = road.place(s, d)
         return x, y, heading + np.arctan(slope / (1.0 - road.curvature(s) * d))
 
-    def speed(self, road: Road, times: np.ndarray) -> np.ndarray:
-        """Speed along the path (the motion's is along the centreline; the weave's share is negligible)."""
-        return self.motion.speed(times) * (1.0 - road.curvature(self.motion.u(times)) * self.d)
+    def speed(self, times: np.ndarray) -> np.ndarray:
+        """Speed along the lane (the weave adds a negligible share)."""
+        return self.motion.speed(times)
 
 
 @dataclass(frozen=True)
@@ -145,28 +145,33 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
             ahead = min(int(rng.integers(0, 5)) if rng.random() < 0.85 else 0, count)
             lengths = [m.size_lwh[0] for m in models]
             lengths.insert(ahead, EGO_SIZE_LW[0])
-            motions = _platoon(rng, lengths, v0, junction, 1, t0, t1, anchor=(ahead, EGO_START_S), free_events=True)
+            ego_d = d + float(rng.normal(0, 0.1))
+            lane = _Lane(road, 1, ego_d)
+            motions = _platoon(rng, lengths, v0, junction, lane, t0, t1, anchor=(ahead, EGO_START_S), free_events=True)
             ego_motion = motions.pop(ahead)
             weave = (float(rng.uniform(0.03, 0.15)), float(rng.uniform(60.0, 160.0)), float(rng.uniform(0, 2 * np.pi)))
-            ego = EgoPath(ego_motion, d + float(rng.normal(0, 0.1)), *weave)
-            ego_s = float(ego_motion.u(0.0))
+            ego = EgoPath(ego_motion, ego_d, *weave)
+            ego_s = float(road.lane_s(ego_motion.u(0.0), ego_d))
         else:
-            start = ego_s + float(rng.uniform(-20.0, 70.0))
-            anchor = (0, direction * start)
-            motions = _platoon(rng, [m.size_lwh[0] for m in models], v0, junction, direction, t0, t1, anchor=anchor)
+            lane = _Lane(road, direction, d)
+            start = (0, ego_s + float(rng.uniform(-20.0, 70.0)))
+            motions = _platoon(rng, [m.size_lwh[0] for m in models], v0, junction, lane, t0, t1, anchor=start)
         for model, motion in zip(models, motions, strict=True):
-            agents.append(Agent(model, "driving", AlongRoad(motion, direction, d + float(rng.normal(0, 0.12)))))
+            agents.append(Agent(model, "driving", AlongRoad(motion, direction, lane.d + float(rng.normal(0, 0.12)))))
     assert ego is not None
     for direction in (1, -1) if sec.bike_lane > 0 else ():
         models = [sample_object(rng, "Cyclist") for _ in range(int(rng.integers(0, 3)))]
         if models:
-            start = ego_s + float(rng.uniform(-10.0, 60.0))
+            start = (0, ego_s + float(rng.uniform(-10.0, 60.0)))
             lengths = [m.size_lwh[0] for m in models]
-            v0 = float(rng.uniform(3.0, 6.5))
-            motions = _platoon(rng, lengths, v0, junction, direction, t0, t1, (0, direction * start), tau=(3.0, 12.0))
-            d = -direction * (sec.lanes_edge + sec.bike_lane / 2)
-            agents += [Agent(m, "driving", AlongRoad(mo, direction, d)) for m, mo in zip(models, motions, strict=True)]
-    travel = float(ego.motion.u(duration)) - ego_s
+            lane = _Lane(road, direction, -direction * (sec.lanes_edge + sec.bike_lane / 2))
+            motions = _platoon(
+                rng, lengths, float(rng.uniform(3.0, 6.5)), junction, lane, t0, t1, start, tau=(3.0, 12.0)
+            )
+            agents += [
+                Agent(m, "driving", AlongRoad(mo, direction, lane.d)) for m, mo in zip(models, motions, strict=True)
+            ]
+    travel = float(road.lane_s(ego.motion.u(duration), ego.d)) - ego_s
     span = (ego_s - 100.0, ego_s + travel + 250.0)
     agents += _parked(rng, road, junction, ego_s, travel)
     people = _pedestrians(rng, road, junction, duration, ego_s, travel)
@@ -179,14 +184,14 @@ def _platoon(
     lengths: list[float],
     v0: float,
     junction: Junction | None,
-    direction: int,
+    lane: _Lane,
     t0: float,
     t1: float,
     anchor: tuple[int, float],
     tau: tuple[float, float] = (0.9, 2.6),
     free_events: bool = False,
 ) -> list[Motion]:
-    """Newell platoon of vehicles of ``lengths`` (front first); member ``anchor[0]`` is at u = anchor[1] at t = 0."""
+    """Newell platoon of vehicles of ``lengths`` (front first) in ``lane``; member ``anchor[0]`` is at s = anchor[1] at t = 0."""
     n = len(lengths)
     taus = np.concatenate([[0.0], rng.uniform(*tau, n - 1)])
     taus[1:][rng.random(n - 1) < 0.2] *= 3.0  # gaps in the stream
@@ -202,13 +207,13 @@ def _platoon(
             (when + float(rng.uniform(2, 8)), v0, 1.5),
         ]
     free = Profile.drive(v0, events, t0, t1)
-    k, u_k = anchor
+    k, u_k = anchor[0], lane.u(anchor[1])
     lead = Motion(free)
     lead = Motion(free, 0.0, u_k - lead.follower(T[k], D[k]).u(0.0))
     motions = [lead.follower(T[i], D[i]) for i in range(n)]
     if junction is None:
         return motions
-    u_line = junction.stop_line_u(direction) - np.array(lengths) / 2  # fronts at the line
+    u_line = lane.u(junction.stop_line_s(lane.direction)) - np.array(lengths) / 2  # fronts at the line
     arrive = np.array([_arrival(m, u) for m, u in zip(motions, u_line, strict=True)])
     can_stop = arrive >= junction.red_from + v0 / 7.0  # could brake at 3.5 m/s² when the light turned
     if not can_stop.any():
@@ -225,6 +230,19 @@ def _platoon(
     for i in range(g, n):
         motions[i] = stopper.follower(T[i] - T[g], D[i] - D[g])
     return motions
+
+
+@dataclass(frozen=True)
+class _Lane:
+    """A lane's path: its offset ``d`` and direction; u is the distance travelled along it."""
+
+    road: Road
+    direction: int
+    d: float
+
+    def u(self, s: float) -> float:
+        """The travel coordinate of the lane's point beside centreline position ``s``."""
+        return self.direction * float(self.road.lane_u(s, self.d))
 
 
 def _arrival(motion: Motion, u: float) -> float:
@@ -329,7 +347,7 @@ def _place_without_contact(
     """Keep, for each person, the first candidate that touches no one (ego included) at any checked instant."""
     times = np.arange(0.0, duration + _CHECK_DT, _CHECK_DT)
     x, y, yaw = ego.planar(road, times)
-    ego_track = Track(x, y, yaw, ego.speed(road, times))
+    ego_track = Track(x, y, yaw, ego.speed(times))
     footprints = [(ego_track, EGO_SIZE_LW)] + [(a.placement.at(road, times), a.model.size_lwh[:2]) for a in placed]
     kept = []
     for candidates in people:
