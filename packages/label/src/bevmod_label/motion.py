@@ -17,7 +17,9 @@ The rules, in the order they apply (README, "Moving or static"):
    ``static_speed_mps`` is moving if it is faster than ``moving_speed_mps``
    somewhere; static gaps shorter than ``min_static_gap_s`` between moving
    runs are filled; each start and stop is then moved to where a uniformly
-   accelerating fit of the positions around it puts it (``window``).
+   accelerating fit of the positions around it puts it, and a stop (start)
+   in the first (last) second of the track is found by the same fit
+   (``window``).
 """
 
 from __future__ import annotations
@@ -125,6 +127,48 @@ def refine_boundaries(times_s: np.ndarray, xy: np.ndarray, moving: np.ndarray, s
     return moving
 
 
+def motion_at_track_ends(
+    times_s: np.ndarray, xy: np.ndarray, moving: np.ndarray, span_s: float, min_displacement_m: float
+) -> np.ndarray:
+    """Find a stop that ends just after the track begins, or a start just before it ends.
+
+    The speed within half a window of a track's ends is the nearest whole
+    window's, which hides a vehicle that comes to rest in the first second
+    of its track. Where a track begins (ends) static, the static frames within
+    ``span_s`` are fitted with a uniform deceleration to rest (acceleration
+    from rest); if the fitted motion covers ``min_displacement_m`` the frames
+    before (after) the fitted moment are moving.
+    """
+    moving = moving.copy()
+    n = len(moving)
+    for end, step in ((0, 1), (n - 1, -1)):
+        if moving[end]:
+            continue
+        idx = _side(times_s, moving, end, step, span_s, want=False)
+        if len(idx) < 4:
+            continue
+        ordered = idx if step > 0 else idx[::-1]  # from the track's end inwards
+        p_rest = np.median(xy[ordered[len(ordered) // 2 :]], axis=0)
+        direction = xy[ordered[0]] - p_rest
+        length = float(np.linalg.norm(direction))
+        if length < 1e-6:
+            continue
+        t = times_s[idx]
+        s = (xy[idx] - p_rest) @ (direction / length)
+        candidates = np.linspace(t.min(), t.max(), 8 * len(idx) + 1)
+        g = np.clip(-step * (t[None, :] - candidates[:, None]), 0, None) ** 2  # motion on the end's side of t0
+        norm = (g * g).sum(axis=1)
+        c = np.where(norm > 0, (g * s).sum(axis=1) / np.where(norm > 0, norm, 1), 0)
+        residual = ((s[None, :] - c[:, None] * g) ** 2).sum(axis=1)
+        residual[(norm <= 0) | (c <= 0)] = np.inf
+        best = int(np.argmin(residual))
+        if not np.isfinite(residual[best]) or c[best] * g[best].max() < min_displacement_m:
+            continue
+        t0 = candidates[best]
+        moving[idx] = t < t0 if step > 0 else t > t0
+    return moving
+
+
 def _side(times_s: np.ndarray, moving: np.ndarray, i: int, step: int, span_s: float, want: bool) -> np.ndarray:
     """Indices from ``i`` in direction ``step`` while the state is ``want`` and within ``span_s`` of frame ``i``."""
     out = []
@@ -183,6 +227,7 @@ def decide_motion(times_s: np.ndarray, xy: np.ndarray, config: LabelConfig) -> M
     moving = hysteresis(speed, config.moving_speed_mps, config.static_speed_mps)
     moving = fill_short_gaps(moving, times_s, config.min_static_gap_s)
     moving = refine_boundaries(times_s, xy, moving, config.window_s)
+    moving = motion_at_track_ends(times_s, xy, moving, config.window_s, config.short_track_displacement_m)
     return MotionDecision(moving, speed, "window")
 
 
