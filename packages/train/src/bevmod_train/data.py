@@ -25,7 +25,7 @@ from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import OBJECT_TYPES, VEHICLE_CLASSES
 from bevmod_core.kitti.calib import scale_projection
-from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader
+from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, BevLabels, CameraInfo, LabelsReader
 from bevmod_model.inputs import flow_tensor, rgb_tensor
 from bevmod_train.config import TrainConfig
 from bevmod_train.transforms import (
@@ -112,6 +112,12 @@ def class_ids(config: TrainConfig) -> np.ndarray | None:
     return np.array([1 + OBJECT_TYPES.index(name) for name in VEHICLE_CLASSES], dtype=np.uint8)
 
 
+def chosen_layers(bev: BevLabels, ids: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The moving and static cells of the classes ``ids`` (all for None), on the labels' grid."""
+    chosen = np.ones_like(bev.moving) if ids is None else np.isin(bev.class_id, ids)
+    return bev.moving & chosen, bev.static & chosen
+
+
 def check_front_view_classes(labels: LabelsReader, config: TrainConfig) -> None:
     """The front-view label map has no class layer: a front head can only train on every labelled class."""
     labelled = labels.dataset.get("label_config", {}).get("classes", [])
@@ -162,9 +168,8 @@ class FrameDataset(Dataset):
         if self.resample is None:
             front = labels.front_view(sample.drive, sample.frame)
             return np.stack([front == FRONT_VIEW_MOVING, front == FRONT_VIEW_STATIC])
-        bev = labels.bev(sample.drive, sample.frame)
-        chosen = np.ones_like(bev.moving) if self.class_ids is None else np.isin(bev.class_id, self.class_ids)
-        return np.stack([self.resample(bev.moving & chosen), self.resample(bev.static & chosen)])
+        moving, static = chosen_layers(labels.bev(sample.drive, sample.frame), self.class_ids)
+        return np.stack([self.resample(moving), self.resample(static)])
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         epoch, number = key if isinstance(key, tuple) else (0, key)

@@ -5,9 +5,10 @@ camera whose principal point is mirrored (KITTI's cx ≈ 609.6 of 1242 becomes
 631.4: at 50 m that moves the image of a point by 1.5 m laterally), so the
 flipped image would no longer look at the BEV target the way the real camera
 does. We flip about the principal point instead, ``u' = 2 cx - u``: the flipped
-image is then exactly the mirror world (x -> -x) seen by the *same* camera
-(`flipped_projection`, ``P' = A P diag(-1, 1, 1, 1)``, equals P for bevmod's
-camera-2 P = K [I | 0]; it is passed on as computed), the BEV target mirrors
+image is then exactly the mirror world (x -> -x) seen by the same camera:
+`flipped_projection`, ``P' = A P diag(-1, 1, 1, 1)``, equals P for P = K [I | 0]
+and differs for bevmod's camera-2 P only by its few-millimetre rectification
+offset, mirrored (it is passed on as computed). The BEV target mirrors
 column-wise about x = 0, and flow mirrors with u negated. The few columns the
 shift brings in from outside the frame are black, with zero flow. The grid
 must be symmetric about x = 0 (`TrainConfig` checks it).

@@ -1,0 +1,43 @@
+"""The class-frequency weights, the weighted BCE against its formula, and the IoU counter."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from bevmod_train.loss import ChannelWeights, WeightedBCE
+from bevmod_train.metrics import IoUCounter
+
+
+def test_enet_weights_from_frequencies():
+    weights = ChannelWeights.from_frequencies(("moving", "static"), (0.002, 0.02))
+    assert weights.positive[0] == pytest.approx(1 / math.log(1.022))
+    assert weights.negative[0] == pytest.approx(1 / math.log(2.018))
+    assert weights.positive[0] > weights.positive[1] > weights.negative[1]
+    assert max(ChannelWeights.from_frequencies(("never",), (0.0,)).positive) == pytest.approx(1 / math.log(1.02))
+    assert weights.to_dict()["moving"]["positive_fraction"] == 0.002
+
+
+def test_weighted_bce_against_its_formula():
+    weights = ChannelWeights.from_frequencies(("moving", "static"), (0.1, 0.3))
+    logits = torch.tensor([[[[2.0, -1.0]], [[0.5, 0.0]]]])  # (1, 2, 1, 2)
+    target = torch.tensor([[[[1.0, 0.0]], [[0.0, 1.0]]]])
+    expected = 0.0
+    for c in range(2):
+        for j in range(2):
+            p, y = torch.sigmoid(logits[0, c, 0, j]).item(), target[0, c, 0, j].item()
+            w = weights.positive[c] if y else weights.negative[c]
+            expected += -w * (y * math.log(p) + (1 - y) * math.log(1 - p))
+    assert WeightedBCE(weights)(logits, target).item() == pytest.approx(expected / 4)
+
+
+def test_iou_counter_sums_over_batches_and_counts_an_empty_channel_as_one():
+    counter = IoUCounter(2, torch.device("cpu"))
+    logits = torch.tensor([[[[5.0, 5.0, -5.0]], [[-5.0, -5.0, -5.0]]]])
+    target = torch.tensor([[[[1.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]]]])
+    counter.update(logits, target, torch.tensor(0.5))
+    counter.update(logits, target, torch.tensor(1.5))
+    assert counter.iou() == [pytest.approx(1 / 3), 1.0]  # moving: 1 of 3 cells; static: nothing to find
+    assert counter.loss() == pytest.approx(1.0)

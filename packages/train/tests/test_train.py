@@ -1,0 +1,149 @@
+"""Whole runs on the small fixture: what a run writes, the variants, exact resume, refusals, the non-finite stop."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from train_inputs import DRIVES, labelled, small_config
+
+from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
+from bevmod_model import load_checkpoint
+from bevmod_model.model import ResNet18Encoder
+from bevmod_train.loss import WeightedBCE
+from bevmod_train.run import load_run_config, train
+from bevmod_train.state import load_state
+
+
+class Recorder:
+    """A TrainProgress that keeps what it is told and can interrupt the run when a task starts."""
+
+    def __init__(self, interrupt_at: str | None = None):
+        self.interrupt_at, self.started, self.lines, self.statuses = interrupt_at, [], [], []
+
+    def start(self, key, description, total):
+        if key == self.interrupt_at:
+            raise KeyboardInterrupt
+        self.started.append((key, description, total))
+
+    def advance(self, key, steps=1):
+        pass
+
+    def log(self, message):
+        self.lines.append(message)
+
+    def status(self, key, text):
+        self.statuses.append(text)
+
+
+def run(inputs, out, config, progress=None, resume=False):
+    return train(inputs.labels, inputs.flow, out, config, progress, resume)
+
+
+def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_path):
+    config, progress = small_config(), Recorder()
+    summary = run(three_drives, tmp_path / "run", config, progress)
+    assert summary["status"] == "completed" and summary["epochs_done"] == 2
+    assert summary["samples"] == {"train": 10, "val": 5}
+    assert summary["split"] == {"train": list(DRIVES[:2]), "val": [DRIVES[2]]}
+    assert [key for key, _, _ in progress.started] == ["epoch 1", "epoch 2"]
+    assert all("samples/s" in text and text.startswith("loss ") for text in progress.statuses)
+
+    folder = tmp_path / "run"
+    checkpoint = load_checkpoint(folder / "last.pt", expect_config=config.model)
+    assert checkpoint.extra["epoch"] == 2 and checkpoint.extra["train_config"] == config.to_dict()
+    best = load_checkpoint(folder / "best.pt", expect_config=config.model)
+    assert best.extra["epoch"] == summary["best"]["epoch"]
+    rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1, 2] and all(math.isfinite(r["val_loss"]) for r in rows)
+    assert (folder / "metrics.csv").read_text().splitlines()[0].startswith("epoch,train_loss,val_loss,val_moving_iou")
+    assert (folder / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    record = json.loads((folder / "run.json").read_text())
+    assert record["inputs"]["labels"]["artifact_id"] and record["inputs"]["pretrained"] is None
+    weights = record["loss_weights"]
+    assert 0 < weights["moving"]["positive_fraction"] < weights["static"]["positive_fraction"]
+    log = (folder / "log.txt").read_text()
+    assert "initialised from scratch" in log and "resampled by majority of area" in log
+    assert load_run_config(folder) == config
+
+
+@pytest.mark.parametrize("variant", ["front", "rgb_prev", "rgb", "ipm"])
+def test_every_variant_trains(three_drives, tmp_path, variant):
+    config = small_config(variant, classes="all" if variant == "front" else "vehicles", epochs=1)
+    summary = run(three_drives, tmp_path / "run", config)
+    assert summary["status"] == "completed"
+    assert load_checkpoint(tmp_path / "run" / "last.pt").config.head == ("front" if variant == "front" else "bev")
+
+
+def test_interrupted_and_resumed_run_ends_with_the_weights_of_an_uninterrupted_one(three_drives, tmp_path):
+    config = small_config(epochs=3)  # flips and jitter on: the augmentation must replay too
+    run(three_drives, tmp_path / "straight", config)
+    with pytest.raises(KeyboardInterrupt):
+        run(three_drives, tmp_path / "cut", config, Recorder(interrupt_at="epoch 3"))
+    assert load_state(tmp_path / "cut" / "state.pt")["epochs_done"] == 2
+    summary = run(three_drives, tmp_path / "cut", config.with_changes(workers=1), resume=True)  # workers: speed only
+    assert summary["epochs_done"] == 3
+
+    straight = load_state(tmp_path / "straight" / "state.pt")
+    resumed = load_state(tmp_path / "cut" / "state.pt")
+    for name, tensor in straight["model"].items():
+        assert torch.equal(tensor, resumed["model"][name]), name
+    for number, slots in straight["optimizer"]["state"].items():
+        for slot in ("exp_avg", "exp_avg_sq", "slow_buffer"):
+            assert torch.equal(slots[slot], resumed["optimizer"]["state"][number][slot]), (number, slot)
+    assert straight["scheduler"] == resumed["scheduler"]
+    timing = {"seconds", "samples_per_s"}
+    assert [{k: v for k, v in r.items() if k not in timing} for r in straight["history"]] == [
+        {k: v for k, v in r.items() if k not in timing} for r in resumed["history"]
+    ]
+    assert "resumed" in (tmp_path / "cut" / "log.txt").read_text()
+
+
+def test_resume_refuses_another_configuration_or_other_inputs(three_drives, kitti_sample, tmp_path):
+    config = small_config(epochs=1)
+    run(three_drives, tmp_path / "run", config)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        run(three_drives, tmp_path / "run", config)
+    with pytest.raises(ConfigError, match="changed: lr"):
+        run(three_drives, tmp_path / "run", config.with_changes(lr=1e-2), resume=True)
+    other = labelled(kitti_sample, tmp_path / "other", DRIVES[1:])
+    with pytest.raises(StaleArtifactError, match="the run was trained on labels"):
+        run(other, tmp_path / "run", config, resume=True)
+    with pytest.raises(InputError, match=r"no run\.json"):
+        run(three_drives, tmp_path / "nothing", config, resume=True)
+
+
+def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(three_drives, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = WeightedBCE.forward
+
+    def diverging(self, logits, target):
+        calls["n"] += 1  # epoch 1: 5 training steps, 3 validation batches; then NaN
+        return original(self, logits, target) * (math.nan if calls["n"] > 8 else 1.0)
+
+    monkeypatch.setattr(WeightedBCE, "forward", diverging)
+    progress = Recorder()
+    summary = run(three_drives, tmp_path / "run", small_config(epochs=3), progress)
+    assert summary["status"] == "stopped: non-finite training loss (nan) at epoch 2 step 1"
+    assert summary["epochs_done"] == 1
+    assert any("the last good checkpoint is last.pt (epoch 1)" in line for line in progress.lines)
+    assert load_checkpoint(tmp_path / "run" / "last.pt").extra["epoch"] == 1
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
+
+
+def test_imagenet_initialisation_from_a_torchvision_state_dict_file(three_drives, tmp_path):
+    torch.manual_seed(7)
+    imagenet = ResNet18Encoder(3, 64).state_dict()
+    imagenet.update({"fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)})
+    weights = tmp_path / "resnet18.pth"
+    torch.save(imagenet, weights)
+    config = small_config(model={"encoder_width": 64}, pretrained=str(weights), epochs=1, lr=1e-7)
+    run(three_drives, tmp_path / "run", config)
+    trained = load_checkpoint(tmp_path / "run" / "last.pt").model
+    torch.testing.assert_close(trained.rgb_encoder.conv1.weight, imagenet["conv1.weight"], atol=1e-4, rtol=0)
+    assert "initialised from ImageNet" in (tmp_path / "run" / "log.txt").read_text()
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert len(record["inputs"]["pretrained"]["sha256"]) == 64

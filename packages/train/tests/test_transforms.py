@@ -1,0 +1,117 @@
+"""Augmentation keeps the camera-to-BEV relation true; the BEV target resampling; the photometric jitter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bevmod_core.errors import ConfigError
+from bevmod_core.grid import BEVGrid
+from bevmod_train.transforms import (
+    GridResampler,
+    flip_about_principal_point,
+    flip_flow,
+    flipped_projection,
+    jitter,
+)
+
+# KITTI's camera-2 intrinsics at the real sample's 497x150 (principal point off the image centre, 248).
+WIDTH, HEIGHT = 497, 150
+P = np.array([[288.6, 0.0, 243.9, 0.0], [0.0, 288.6, 69.2, 0.0], [0.0, 0.0, 1.0, 0.0]])
+MIRROR = np.diag([-1.0, 1.0, 1.0])
+
+
+def project(P: np.ndarray, X: np.ndarray) -> np.ndarray:
+    uvw = P @ np.append(X, 1.0)
+    return uvw[:2] / uvw[2]
+
+
+def blob_image(center: np.ndarray) -> np.ndarray:
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH]
+    blob = np.exp(-((u - center[0]) ** 2 + (v - center[1]) ** 2) / (2 * 1.5**2))
+    return (255 * blob).astype(np.float32)
+
+
+def centroid(image: np.ndarray) -> np.ndarray:
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH]
+    return np.array([(u * image).sum(), (v * image).sum()]) / image.sum()
+
+
+@pytest.mark.parametrize("X", [np.array([4.0, 1.2, 15.0]), np.array([-7.5, 1.65, 30.0]), np.array([0.6, 0.5, 8.0])])
+def test_flipped_image_is_the_mirror_world_seen_by_the_same_camera(X):
+    image = blob_image(project(P, X))
+    flipped = flip_about_principal_point(image, cx=P[0, 2])
+    P_flipped = flipped_projection(P)
+    np.testing.assert_allclose(P_flipped, P)  # the same camera: the model's camera-to-BEV relation holds
+    np.testing.assert_allclose(centroid(flipped), project(P_flipped, MIRROR @ X), atol=0.02)
+    # A flip about the image centre would put the point 2 cx - (W - 1) = -8.2 px off.
+    naive = image[:, ::-1]
+    assert abs(centroid(naive)[0] - project(P, MIRROR @ X)[0]) > 8
+
+
+def test_mirrored_bev_cell_is_the_mirrored_column_on_a_symmetric_grid():
+    grid = BEVGrid()
+    x, z = np.array([4.1, -7.3, 0.2]), np.array([15.0, 30.0, 8.0])
+    col, row = grid.to_pixel(x, z)
+    col_m, row_m = grid.to_pixel(-x, z)
+    np.testing.assert_array_equal(np.floor(col_m), grid.cols - 1 - np.floor(col))
+    np.testing.assert_array_equal(row_m, row)
+
+
+def test_flipped_projection_holds_for_any_camera():
+    rng = np.random.default_rng(0)
+    K = np.array([[700.0, 0.3, 601.0], [0.0, 705.0, 180.0], [0.0, 0.0, 1.0]])
+    P_any = K @ np.hstack([np.eye(3), rng.normal(size=(3, 1))])
+    P_flipped = flipped_projection(P_any)
+    cx = P_any[0, 2]
+    for X in rng.uniform([-10, -1, 5], [10, 2, 40], size=(5, 3)):
+        u, v = project(P_any, X)
+        np.testing.assert_allclose(project(P_flipped, MIRROR @ X), [2 * cx - u, v])
+
+
+def test_flow_mirrors_with_u_negated():
+    flow = np.zeros((6, 20, 2), dtype=np.float32)
+    flow[3, 4] = (2.5, -1.0)  # the point at column 4 moves right and up
+    flipped = flip_flow(flow, cx=9.0)
+    np.testing.assert_allclose(flipped[3, 14], (-2.5, -1.0))  # column 2 cx - 4, moving left and up
+    assert np.count_nonzero(flipped) == 2
+
+
+def test_resampler_passes_the_same_grid_through_and_takes_the_majority_of_area():
+    fine = BEVGrid(cell=0.25)
+    layer = np.zeros(fine.shape, dtype=bool)
+    assert GridResampler(fine, fine)(layer) is layer
+    layer[0:2, 0:2] = [[True, True], [False, False]]  # half of the coarse cell (0, 0)
+    layer[0:2, 2:4] = [[True, False], [False, False]]  # a quarter of (0, 1)
+    coarse = GridResampler(fine, BEVGrid(cell=0.5))(layer)
+    assert coarse.shape == (100, 100)
+    assert coarse[0, 0] and not coarse[0, 1] and coarse.sum() == 1
+
+
+def test_resampler_crops_a_smaller_aligned_grid():
+    fine = BEVGrid(cell=0.25)
+    layer = np.zeros(fine.shape, dtype=bool)
+    row, col = 80, 60  # x = -10.. -9.75 m, z = 29.75..30 m
+    layer[row, col] = True
+    near = BEVGrid(x_min=-12.5, x_max=12.5, z_min=0.0, z_max=30.0, cell=0.25)
+    cropped = GridResampler(fine, near)(layer)
+    assert cropped.shape == near.shape and cropped[row - 80, col - 50]
+
+
+@pytest.mark.parametrize(
+    "target",
+    [BEVGrid(cell=0.3, x_min=-24.0, x_max=24.0, z_max=48.0), BEVGrid(x_min=-25.1, x_max=24.9), BEVGrid(z_max=60.0)],
+    ids=["cell-not-a-multiple", "edges-between-cells", "outside-the-extent"],
+)
+def test_resampler_refuses_a_grid_that_is_no_coarsening(target):
+    with pytest.raises(ConfigError, match="not a coarsening"):
+        GridResampler(BEVGrid(), target)
+
+
+def test_jitter():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, size=(8, 10, 3), dtype=np.uint8)
+    assert np.abs(jitter(image, (1.0, 1.0, 1.0)).astype(int) - image).max() <= 1
+    assert jitter(image, (0.5, 1.0, 1.0)).mean() == pytest.approx(image.mean() / 2, abs=1)
+    grey = jitter(image, (1.0, 1.0, 0.0))
+    assert np.abs(grey.max(axis=2).astype(int) - grey.min(axis=2)).max() <= 1
