@@ -118,12 +118,12 @@ def annotate(
     """Tracklets for every agent seen at least once, ordered by first frame (track id = position)."""
     seen = vis.seen()
     out = []
-    for i in np.flatnonzero(seen.any(axis=1)):
+    for i in map(int, np.flatnonzero(seen.any(axis=1))):
         frames = np.flatnonzero(seen[i])
         first, last = int(frames[0]), int(frames[-1])
         span = np.arange(first, last + 1)
         agent = scene.traffic.agents[i]
-        true = np.array([_velo_pose(T_velo_map[f] @ scene.T_map_object(i, f)) for f in span])
+        true = np.array([_velo_pose(T_velo_map[f] @ scene.T_map_object(i, f)) for f in range(first, last + 1)])
         keyframe = _keyframes(rng, len(span))
         noisy = true + noise * _pose_noise(rng, true, keyframe)
         l, w, h = agent.model.size_lwh

@@ -132,9 +132,9 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
     agents: list[Agent] = []
     ego: EgoPath | None = None
     ego_s = EGO_START_S
-    for direction, lane in lanes:
-        d = -direction * sec.lane_centre(lane)
-        outer = lane == sec.lanes - 1
+    for direction, index in lanes:
+        d = -direction * sec.lane_centre(index)
+        outer = index == sec.lanes - 1
         leader_type = "Cyclist" if outer and rng.random() < 0.12 else sample_vehicle_type(rng)
         count = int(rng.integers(2, 10))
         models = [sample_object(rng, leader_type)] + [
@@ -209,7 +209,7 @@ def _platoon(
     free = Profile.drive(v0, events, t0, t1)
     k, u_k = anchor[0], lane.u(anchor[1])
     lead = Motion(free)
-    lead = Motion(free, 0.0, u_k - lead.follower(T[k], D[k]).u(0.0))
+    lead = Motion(free, 0.0, u_k - float(lead.follower(T[k], D[k]).u(0.0)))
     motions = [lead.follower(T[i], D[i]) for i in range(n)]
     if junction is None:
         return motions

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bevmod_synth.objects import REFLECTANCE
+from bevmod_synth.objects import REFLECTANCE, Material
 from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals
 from bevmod_synth.textures import ground_albedo
 
@@ -64,7 +64,7 @@ class Velodyne:
             local = (points_map[idx] - cp) @ Rp
             n = local_normals(int(prims.kind[label]), local, prims.half[label]) @ Rp.T
             incidence = np.abs(np.einsum("ij,ij->i", n, map_dirs[idx]))
-            reflect[idx] = REFLECTANCE[int(prims.material[label])] * (0.5 + 0.5 * incidence)
+            reflect[idx] = REFLECTANCE[Material(int(prims.material[label]))] * (0.5 + 0.5 * incidence)
         reflect = np.clip(reflect + rng.normal(0, 0.02, len(reflect)), 0.0, 0.99)
         xyz = self.dirs[keep] * (t_true + rng.normal(0, RANGE_NOISE_M, len(t_true)))[:, None]
         return np.c_[xyz, reflect].astype(np.float32)
