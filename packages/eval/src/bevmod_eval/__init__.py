@@ -15,6 +15,6 @@ try:
 except PackageNotFoundError:  # running from a source tree without installation
     __version__ = "0.0.0+unknown"
 
-from bevmod_eval.evaluate import EvalConfig, evaluate
+from bevmod_eval.evaluation import EvalConfig, evaluate
 
 __all__ = ["EvalConfig", "__version__", "evaluate"]

@@ -1,6 +1,6 @@
 """report.json and report.md: one report dict, written as JSON and rendered as Markdown from the same numbers.
 
-The dict (built by `bevmod_eval.evaluate`) has ``meta`` (what was evaluated
+The dict (built by `bevmod_eval.evaluation.evaluate`) has ``meta`` (what was evaluated
 and how), ``comparison`` (a row per checkpoint: the paper's Table 2),
 ``checkpoints`` (every figure of every checkpoint), ``figures`` (file names)
 and ``paper`` (the paper's numbers, to set ours beside).
@@ -109,6 +109,8 @@ def render_markdown(report: dict[str, Any]) -> str:
         "",
         _comparison_table(report),
         "",
+        *[f"- `{name}`: {note}." for name, result in checkpoints.items() for note in result["notes"]],
+        "",
         f"**Which number stands beside the paper's.** {meta['headline']['why']}",
         "",
         "## Per range (the paper's Table 3)",
@@ -182,7 +184,7 @@ def render_markdown(report: dict[str, Any]) -> str:
     for name in names:
         shown = checkpoints[name]["shown_frames"]
         listed = "; ".join(
-            f"{s['kind']}: {s['drive']} #{s['frame']} (moving IoU {pct(s['moving_iou'])})" for s in shown
+            f"{s['kind']}: {s['drive']} #{s['frame']} (moving IoU {pct(s['moving_iou'])} %)" for s in shown
         )
         parts += [f"### `{name}`", "", listed or "no frame with a moving object to show", ""]
         if name in figures["qualitative"]:

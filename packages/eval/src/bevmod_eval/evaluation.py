@@ -142,6 +142,8 @@ def evaluate(
         class_values = _class_values(labels, config)
         for item in evaluated:
             item.dataset = FrameDataset(labels, flow, samples, item.train_config, augment=False)
+            if item.train_config.classes != config.classes:
+                item.notes.append(f"trained on classes {item.train_config.classes!r}, scored on {config.classes!r}")
         resample = GridResampler(labels.grid, grid)
         provenance = make_provenance(
             "eval",
@@ -264,7 +266,7 @@ def _choose_samples(
             raise ConfigError(f"--drives {config.drives!r} matches no drive with samples ({', '.join(drives)})")
         selection = f"drives matching {config.drives!r}"
         for item in evaluated:
-            overlap = sorted(set(chosen) & set(_training_drives(item, labels)))
+            overlap = sorted(set(chosen) & set(_training_drives(item, labels) or []))
             if overlap:
                 item.notes.append(f"evaluated on drives it was trained on: {', '.join(overlap)}")
     else:
@@ -279,7 +281,8 @@ def _choose_samples(
                 hint="choose the frames to compare them on with --drives GLOB",
             )
         if held_out:
-            chosen = [d for d in drives if d in held_out.pop()]
+            validation = held_out.pop()
+            chosen = [d for d in drives if d in validation]
             selection = "the checkpoints' validation drives"
         else:
             chosen = drives
@@ -470,14 +473,14 @@ def _speed(
     # The pipeline: from decoded frames to the BEV decision, each frame with its predecessor (causal).
     flow_config = _flow_config(flow)
     backend = flow_config.make_backend() if model.config.motion == "flow" else None
-    frames = [k.frame for k in labels.frames if k.drive == drive and k.has_image]
-    frames = frames[: config.speed_warmup + config.pipeline_frames + 1]
+    frames = _consecutive_frames(samples, drive, config.speed_warmup + config.pipeline_frames)
+    warmup = min(config.speed_warmup, len(frames) - 2)  # at least one timed frame
     timer = StageTimer(device)
     decisions: list[np.ndarray] = []  # what a consumer of the pipeline receives
     with timer("read"):
         previous = labels.image(drive, frames[0])
     for count, frame in enumerate(frames[1:]):
-        if count == config.speed_warmup:
+        if count == warmup:
             timer.reset()
         with timer("read"):
             image = labels.image(drive, frame)
@@ -503,6 +506,15 @@ def _speed(
     result["pipeline"] = timer.summary(PIPELINE_STAGES)
     result["pipeline"]["drive"] = drive
     return result
+
+
+def _consecutive_frames(samples: list[Sample], drive: str, wanted: int) -> list[int]:
+    """The first evaluated frame of ``drive``'s predecessor and up to ``wanted`` frames after it, without gaps."""
+    evaluated = {s.frame for s in samples if s.drive == drive}
+    frames = [min(evaluated) - 1]
+    while len(frames) <= wanted and frames[-1] + 1 in evaluated:
+        frames.append(frames[-1] + 1)
+    return frames
 
 
 def _flow_config(flow: FlowCacheReader) -> FlowConfig:
