@@ -1,0 +1,41 @@
+"""`bevmod synth`: a small run through the command, what it prints, and bad options as one-line errors.
+
+The library's checks of every option are in packages/synth/tests; here only that the command shows them.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+
+def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=300)
+
+
+def test_synth_then_info(tmp_path):
+    result = bevmod("synth", str(tmp_path), "--drives", "2", "--frames", "3", "--size", "64x20", "--no-velodyne")
+    assert result.returncode == 0, result.stderr
+    assert f"wrote 2 drives under {tmp_path}" in result.stdout
+    assert "2011_09_26_drive_0002_sync" in result.stderr  # the drive's progress bar
+    info = bevmod("info", str(tmp_path), "--json")
+    assert info.returncode == 0 and '"image_02_size": "64x20"' in info.stdout
+    again = bevmod("synth", str(tmp_path), "--drives", "1", "--frames", "3", "--size", "64x20", "--no-velodyne")
+    assert again.returncode == 1 and "already exists" in again.stderr and "--overwrite" in again.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--size", "big"], "is not WIDTHxHEIGHT"),
+        (["--frames", "1"], "frames must be"),
+    ],
+)
+def test_bad_options_are_one_line(tmp_path, args, words):
+    result = bevmod("synth", str(tmp_path / "out"), *args)
+    assert result.returncode == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0]
+    assert not (tmp_path / "out").exists()
