@@ -163,6 +163,6 @@ def grid_layers(grid: Grid) -> dict[str, np.ndarray]:
     """Inverse of `uint8_grid`: each layer as a (rows, cols) uint8 array (views into the message's bytes)."""
     if any(f.type != PackedElementField.NumericType.UINT8 for f in grid.fields):
         raise ValueError("grid_layers reads uint8 layers only")
-    cells = np.frombuffer(grid.data, dtype=np.uint8).reshape(-1, grid.row_stride)
-    cells = cells[:, : grid.column_count * grid.cell_stride].reshape(len(cells), grid.column_count, grid.cell_stride)
+    rows = np.frombuffer(grid.data, dtype=np.uint8).reshape(-1, grid.row_stride)
+    cells = rows[:, : grid.column_count * grid.cell_stride].reshape(len(rows), grid.column_count, grid.cell_stride)
     return {f.name: cells[:, :, f.offset] for f in grid.fields}

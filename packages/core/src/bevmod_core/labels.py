@@ -136,6 +136,7 @@ class LabelsReader:
         self.path = Path(path)
         self._cache_size = cache_chunks
         self._cache: OrderedDict[int, bytes] = OrderedDict()
+        self._fd: int | None = None
         self._open_and_index()
 
     # --- lifecycle ------------------------------------------------------
@@ -171,6 +172,8 @@ class LabelsReader:
             raise InputError(f"{drive} frame {frame} has no image (has_image is false)", self.path)
         data = CompressedImage.FromString(self._payload(drive, TOPIC_IMAGE, frame)).data
         bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise InputError(f"{drive} frame {frame}: image is not a readable PNG/JPEG", self.path)
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
     def bev(self, drive: str, frame: int) -> BevLabels:
@@ -186,7 +189,10 @@ class LabelsReader:
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
         data = CompressedImage.FromString(self._payload(drive, TOPIC_FRONT_VIEW, frame)).data
-        return cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        label = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        if label is None:
+            raise InputError(f"{drive} frame {frame}: front-view map is not a readable PNG", self.path)
+        return label
 
     def camera(self, drive: str) -> CameraInfo:
         try:
@@ -210,7 +216,6 @@ class LabelsReader:
         from mcap.exceptions import McapError
         from mcap.reader import SeekingReader
 
-        self._fd: int | None = None
         try:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f)
@@ -260,7 +265,7 @@ class LabelsReader:
         self._timestamps = {
             drive: sorted(entries) for (drive, topic), entries in places.items() if topic == TOPIC_RECORDS
         }
-        keys = []
+        keys: list[FrameKey] = []
         for drive in sorted(self._timestamps):
             expected = self.dataset["drives"].get(drive, {}).get("frames")
             if expected != len(self._timestamps[drive]):

@@ -73,7 +73,8 @@ def decide_tracks(
     """Motion decisions for every track of ``drive``; ``overrides`` are (number in the file, entry) of this drive."""
     times_s = (drive.frame_timestamps_ns() - drive.frame_timestamps_ns()[0]) / 1e9
     T_imu_velo = drive.calibration.T_imu_velo
-    labels, applied = [], {}
+    labels: list[TrackLabels] = []
+    applied: dict[int, int] = {}
     for t in drive.tracklets:
         xy = world_positions(t, drive.T_world_imu, T_imu_velo)[:, :2]
         decision = decide_motion(times_s[t.frames], xy, config)

@@ -8,6 +8,7 @@ import signal
 import tempfile
 import time
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -114,9 +115,7 @@ def _run_jobs(
 ) -> list[DriveResult]:
     """Label the drives, in this process when ``workers`` is 1, else in a pool; results in job order."""
     if workers <= 1 or len(jobs) == 1:
-        return [
-            label_drive(d, config, o, part, lambda n, name=d.name: progress.advance(name, n)) for d, o, part in jobs
-        ]
+        return [label_drive(d, config, o, part, partial(progress.advance, d.name)) for d, o, part in jobs]
     context = multiprocessing.get_context("spawn")
     updates = context.Queue()
     with context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(updates,)) as pool:
