@@ -47,6 +47,9 @@ def _buildings(
     s = span[0] + float(rng.uniform(0, 10))
     while s < span[1]:
         width = float(rng.uniform(8.0, 30.0))
+        curvature = float(road.curvature(s)[0])
+        if curvature * side > 0:  # inside a bend a straight façade bows towards the road: keep that under 1 m
+            width = min(width, max(6.0, np.sqrt(8.0 * (1.0 / abs(curvature) - sec.building_line))))
         depth = float(rng.uniform(9.0, 16.0))
         height = float(rng.choice([rng.uniform(6.0, 10.0), rng.uniform(10.0, 22.0)]))
         centre = s + width / 2

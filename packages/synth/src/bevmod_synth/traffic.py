@@ -137,6 +137,8 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
         outer = index == sec.lanes - 1
         leader_type = "Cyclist" if outer and rng.random() < 0.12 else sample_vehicle_type(rng)
         count = int(rng.integers(2, 10))
+        if direction < 0:  # oncoming traffic passes by: a longer drive meets more of it
+            count += int(duration * rng.uniform(0.3, 1.0))
         models = [sample_object(rng, leader_type)] + [
             sample_object(rng, sample_vehicle_type(rng)) for _ in range(count)
         ]
@@ -279,7 +281,7 @@ def _parked(
 def _pavement_d(rng: np.random.Generator, road: Road, side: int) -> float:
     """An offset on the pavement of ``side`` (+1 left, -1 right), clear of the tree and lamp line by the kerb."""
     sec = road.section
-    inner = sec.road_edge + sec.kerb + 1.0
+    inner = sec.road_edge + sec.kerb + 1.2
     return side * float(rng.uniform(inner, max(inner, sec.pavement_edge - 0.4)))
 
 
@@ -313,9 +315,9 @@ def _pedestrians(
             Standing(float(x[0]), float(y[0]), float(rng.uniform(-np.pi, np.pi))),
         )
 
-    for _ in range(int(rng.poisson(2.5))):
+    for _ in range(int(rng.poisson(1.5 + travel / 40.0))):
         people.append([walker() for _ in range(8)])
-    for _ in range(int(rng.poisson(1.5))):
+    for _ in range(int(rng.poisson(1.0 + travel / 80.0))):
         people.append([stander() for _ in range(8)])
     if junction is not None:
         for _ in range(int(rng.integers(0, 5))):
