@@ -6,9 +6,10 @@ and the cache's compression (size against read speed).
 
 The bare call is `cv2.DISOpticalFlow.calc` on grey frames already decoded in
 memory, one OpenCV thread; the stage with one worker runs in this process
-with one OpenCV thread too, so the difference is the stage's overhead
-(decoding the frames from the MCAP, float16 conversion, compression, the
-part files and the final merge).
+with one OpenCV thread too, so the difference in CPU time is the stage's
+overhead (decoding the frames from the MCAP, grey conversion, float16, the
+part files and the final merge). Frames per second are wall time, which
+other load on the machine blurs; CPU times are of this process.
 """
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ import argparse
 import os
 import platform
 import random
-import sys
 import tempfile
 import time
 from importlib.metadata import version
 from pathlib import Path
+from typing import Any
 
 import cv2
 import h5py
@@ -32,7 +33,7 @@ from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_flow.stage import default_workers, flow_frames
 
-COMPRESSIONS = {
+COMPRESSIONS: dict[str, dict[str, Any]] = {
     "none": {},
     "lzf": {"compression": "lzf"},
     "shuffle+lzf": {"compression": "lzf", "shuffle": True},
@@ -41,6 +42,7 @@ COMPRESSIONS = {
     "shuffle+gzip 4": {"compression": "gzip", "compression_opts": 4, "shuffle": True},
     "shuffle+gzip 9": {"compression": "gzip", "compression_opts": 9, "shuffle": True},
     "shuffle+gzip 4+fletcher32": {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True},
+    "fletcher32": {"fletcher32": True},
 }
 
 
@@ -59,17 +61,28 @@ def machine() -> str:
 def synthetic_labels(folder: Path, drives: int, frames: int) -> Path:
     """Label `drives` synthetic drives of `frames` frames at 1242x375."""
     from bevmod_label import label_kitti
-    from bevmod_synth import SynthConfig, synthesize
+    from bevmod_synth import SynthConfig, generate
 
     root = folder / "kitti"
-    synthesize(root, SynthConfig(drives=drives, frames=frames, write_velodyne=True))
+    generate(root, SynthConfig(drives=drives, frames=frames, write_velodyne=False))
     labels = folder / "labels.mcap"
     label_kitti(root, labels, workers=default_workers())
     return labels
 
 
-def bare_opencv(labels: Path, config: FlowConfig) -> tuple[float, int, tuple[int, int]]:
-    """Frames per second of the configured cv2 DIS call alone, on grey frames decoded beforehand."""
+class Clock:
+    """Wall and CPU time of this process over a block (CPU time is what the shared machine does not blur)."""
+
+    def __enter__(self) -> Clock:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+
+
+def bare_opencv(labels: Path, config: FlowConfig) -> tuple[Clock, int, tuple[int, int]]:
+    """The configured cv2 DIS call alone, on grey frames decoded beforehand."""
     backend = config.make_backend()
     with LabelsReader(labels) as reader:
         pairs = [
@@ -79,58 +92,51 @@ def bare_opencv(labels: Path, config: FlowConfig) -> tuple[float, int, tuple[int
         ]
     grey = [(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), cv2.cvtColor(b, cv2.COLOR_RGB2GRAY)) for a, b in pairs]
     dis = backend.opencv  # type: ignore[attr-defined]
-    start = time.perf_counter()
-    for a, b in grey:
-        dis.calc(a, b, None)
-    seconds = time.perf_counter() - start
+    with Clock() as clock:
+        for a, b in grey:
+            dis.calc(a, b, None)
     height, width = pairs[0][0].shape[:2]
-    return len(grey) / seconds, len(grey), (width, height)
+    return clock, len(grey), (width, height)
 
 
-def stage(labels: Path, out: Path, config: FlowConfig, workers: int) -> float:
+def stage(labels: Path, out: Path, config: FlowConfig, workers: int) -> Clock:
     out.unlink(missing_ok=True)
-    summary = flow_cache(labels, out, config, workers=workers)
-    return summary.frames_per_second
+    with Clock() as clock:
+        flow_cache(labels, out, config, workers=workers)
+    return clock
 
 
-def cached_reads(path: Path, shuffled: bool) -> float:
+def cached_reads(path: Path, shuffled: bool) -> Clock:
     with FlowCacheReader(path) as cache:
         keys = cache.frames()
         if shuffled:
             random.Random(0).shuffle(keys)
-        best = 0.0
-        for _ in range(3):
-            start = time.perf_counter()
+        with Clock() as clock:
             for key in keys:
                 cache.flow(*key)
-            best = max(best, len(keys) / (time.perf_counter() - start))
-        return best
+        return clock
 
 
-def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, float, float]]:
-    """(name, MiB per frame, ratio, read frames/s) of the cache's fields stored with each filter set."""
+def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, float, float, float]]:
+    """(filters, MiB per frame, stored fraction, CPU ms per write, CPU ms per read) of the cache's fields."""
     with FlowCacheReader(cache_path) as cache:
         fields = [cache.flow(*key).astype(np.float16) for key in cache.frames()]
     rows = []
     for name, filters in COMPRESSIONS.items():
         path = folder / "compression.h5"
-        with h5py.File(path, "w") as f:
+        with h5py.File(path, "w") as f, Clock() as write:
             data = f.create_dataset(
                 "flow", shape=(len(fields), *fields[0].shape), dtype=np.float16, chunks=(1, *fields[0].shape), **filters
             )
             for row, field in enumerate(fields):
                 data[row] = field
         size = path.stat().st_size
-        with h5py.File(path, "r", rdcc_nbytes=0) as f:  # no chunk cache: every read decodes its chunk
-            data = f["flow"]
-            fps = 0.0
-            for _ in range(3):  # best of three passes: the machine is shared
-                start = time.perf_counter()
-                for row in range(len(fields)):
-                    data[row].astype(np.float32)
-                fps = max(fps, len(fields) / (time.perf_counter() - start))
+        with h5py.File(path, "r", rdcc_nbytes=0) as f, Clock() as read:  # no chunk cache: each read decodes
+            for row in range(len(fields)):
+                f["flow"][row].astype(np.float32)
         raw = sum(field.nbytes for field in fields)
-        rows.append((name, size / len(fields) / 2**20, raw / size, fps))
+        n = len(fields)
+        rows.append((name, size / n / 2**20, size / raw, 1000 * write.cpu / n, 1000 * read.cpu / n))
         path.unlink()
     return rows
 
@@ -139,7 +145,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--labels", type=Path, help="a labels MCAP (default: synthetic drives made here)")
     parser.add_argument("--drives", type=int, default=2)
-    parser.add_argument("--frames", type=int, default=31, help="frames per synthetic drive")
+    parser.add_argument("--frames", type=int, default=16, help="frames per synthetic drive")
     parser.add_argument("--preset", default=None, help="DIS preset (default: the default preset)")
     args = parser.parse_args()
     print(f"machine: {machine()}")
@@ -149,24 +155,29 @@ def main() -> None:
         folder = Path(tmp)
         labels = args.labels or synthetic_labels(folder, args.drives, args.frames)
         cv2.setNumThreads(1)
-        bare_fps, pairs, (width, height) = bare_opencv(labels, config)
+        bare, pairs, (width, height) = bare_opencv(labels, config)
         one = stage(labels, folder / "one.h5", config, workers=1)
         many = stage(labels, folder / "many.h5", config, workers=workers)
         backend = config.make_backend()
+        bare_ms, one_ms = 1000 * bare.cpu / pairs, 1000 * one.cpu / pairs
         print(f"frames: {pairs} pairs at {width}x{height}, {backend.name} {backend.params['preset']}")
-        print(f"bare cv2 DIS calc, 1 thread     : {bare_fps:7.1f} frames/s  ({1000 / bare_fps:6.1f} ms/frame)")
+        print(f"bare cv2 DIS calc, 1 thread      : {pairs / bare.wall:6.1f} frames/s, CPU {bare_ms:6.1f} ms/frame")
         print(
-            f"bevmod flow, 1 worker, 1 thread : {one:7.1f} frames/s  ({1000 / one:6.1f} ms/frame, "
-            f"overhead {1000 / one - 1000 / bare_fps:+.1f} ms/frame = {bare_fps / one - 1:+.0%})"
+            f"bevmod flow, 1 worker, 1 thread  : {pairs / one.wall:6.1f} frames/s, CPU {one_ms:6.1f} ms/frame"
+            f" (overhead {one_ms - bare_ms:+.1f} ms = {one_ms / bare_ms - 1:+.0%}: decoding, writing, merging)"
         )
-        print(f"bevmod flow, {workers} workers         : {many:7.1f} frames/s  (x{many / one:.2f} of 1 worker)")
-        print(f"cached reads, in order          : {cached_reads(folder / 'many.h5', False):7.1f} frames/s")
-        print(f"cached reads, shuffled          : {cached_reads(folder / 'many.h5', True):7.1f} frames/s")
-        print(f"\ncompression of these fields (float16, one chunk per frame; the cache uses {CHUNK_FILTERS}):")
-        print(f"{'filters':28s} {'MiB/frame':>9s} {'ratio':>6s} {'read frames/s':>14s}")
-        for name, mib, ratio, fps in compression_table(folder / "many.h5", folder):
-            print(f"{name:28s} {mib:9.3f} {ratio:6.2f} {fps:14.1f}")
+        print(f"bevmod flow, {workers} workers (processes): {pairs / many.wall:6.1f} frames/s")
+        for shuffled in (False, True):
+            read = cached_reads(folder / "many.h5", shuffled)
+            order = "shuffled" if shuffled else "in order"
+            print(
+                f"cached reads, {order:8s}           : {pairs / read.wall:6.1f} frames/s, CPU {1000 * read.cpu / pairs:6.1f} ms/frame"
+            )
+        print(f"\nstoring these fields (float16, a chunk per frame; the cache uses {CHUNK_FILTERS or 'no filter'}):")
+        print("| filters | MiB per frame | stored | CPU ms per write | CPU ms per read |\n|---|---|---|---|---|")
+        for name, mib, stored, write_ms, read_ms in compression_table(folder / "many.h5", folder):
+            print(f"| {name} | {mib:.3f} | {stored:.0%} | {write_ms:.1f} | {read_ms:.1f} |")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

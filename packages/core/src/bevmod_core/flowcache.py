@@ -34,10 +34,10 @@ from bevmod_core.provenance import make_provenance
 
 LAYOUT = "bevmod.flow_cache/1"
 FLOW_DTYPE = np.float16
-# Chosen with benchmarks/bench_flow.py (size against read speed, see packages/flow/README.md).
-# Shuffle groups the float16 bytes so gzip finds the repeated high bytes; fletcher32 makes a
-# corrupted chunk fail on read instead of returning wrong flow.
-CHUNK_FILTERS: dict[str, Any] = {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True}
+# No filter, chosen with benchmarks/bench_flow.py (packages/flow/README.md): on 1242x375 fields,
+# shuffle+gzip 4 stores 61 % of the bytes but costs 7.4 ms of CPU per read instead of 1.3 ms and
+# 34 ms per write, and shuffle+lzf (69 %) reads as slowly; the cache is read every epoch.
+CHUNK_FILTERS: dict[str, Any] = {}
 
 
 def flow_provenance(

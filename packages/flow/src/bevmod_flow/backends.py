@@ -47,8 +47,10 @@ class DISFlow:
     """OpenCV's Dense Inverse Search (Kroeger et al., ECCV 2016): patch matching over a pyramid, then variational refinement.
 
     ``ultrafast``, ``fast`` and ``medium`` are OpenCV's own presets, written
-    out; ``tuned`` is the setting chosen by ``benchmarks/bench_flow_quality.py``
-    (the table in the README): medium's quality at about half its time.
+    out. ``tuned`` is medium with twice the variational refinement and fewer
+    gradient-descent steps, chosen on synthetic drives (the table in the
+    README, ``benchmarks/bench_flow_quality.py``): lower error than medium on
+    driving scenes, equal on Middlebury, for about a quarter more time.
     """
 
     name = "dis"
@@ -77,9 +79,9 @@ class DISFlow:
         "tuned": {
             "finest_scale": 1,
             "patch_size": 8,
-            "patch_stride": 4,
-            "gradient_descent_iterations": 12,
-            "variational_refinement_iterations": 5,
+            "patch_stride": 3,
+            "gradient_descent_iterations": 16,
+            "variational_refinement_iterations": 10,
         },
     }
     DEFAULT_PRESET = "tuned"
