@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bevmod_core.geometry import invert
-from bevmod_synth.raycast import GROUND, NO_HIT, Kind, Primitives, cast, groups, local_normals, solid
+from bevmod_synth.raycast import GROUND, NO_HIT, Kind, Primitives, cast, dot, groups, local_normals, rotate, solid
 from bevmod_synth.textures import ground_albedo, noise, solid_albedo
 
 NEAR = 0.1  # m
@@ -44,7 +44,7 @@ class Camera:
 
     def project(self, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 2) pixels and (N,) projective depth of camera-frame points."""
-        h = points_cam @ self.P[:, :3].T + self.P[:, 3]
+        h = rotate(points_cam, self.P[:, :3]) + self.P[:, 3]
         with np.errstate(divide="ignore", invalid="ignore"):
             return h[:, :2] / h[:, 2:3], h[:, 2]
 
@@ -118,7 +118,7 @@ def render(
     w, h = camera.size
     rays = rays or Rays.of(camera)
     R = T_map_cam[:3, :3]
-    dirs = rays.dirs @ R.T
+    dirs = rotate(rays.dirs, R)
     origin = R @ camera.centre + T_map_cam[:3, 3]
     rects = screen_rects(camera, invert(T_map_cam), prims)
     hits = cast(origin, dirs, prims, rects, MAX_DISTANCE / rays.norms)
@@ -139,13 +139,13 @@ def render(
             rgb[idx] = albedo * ambient_ground
             continue
         Rp, cp = prims.rotation[label], prims.centre[label]
-        local = (world - cp) @ Rp
+        local = rotate(world - cp, Rp.T)
         n_local = local_normals(int(prims.kind[label]), local, prims.half[label])
         texture_seed = seed + label * 31
         albedo = solid_albedo(
             int(prims.material[label]), local, n_local, prims.half[label], prims.colour[label], texture_seed
         )
-        light = lighting.ambient + lighting.diffuse * np.clip(n_local @ (Rp.T @ lighting.sun), 0.0, None)
+        light = lighting.ambient + lighting.diffuse * np.clip(dot(n_local, Rp.T @ lighting.sun), 0.0, None)
         rgb[idx] = albedo * light[:, None]
     _contact_shadows(rgb.reshape(h, w, 3), points.reshape(h, w, 3), hits.prim == GROUND, camera, T_map_cam, prims)
     solid_hit = np.isfinite(t)

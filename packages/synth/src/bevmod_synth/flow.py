@@ -24,6 +24,7 @@ import numpy as np
 
 from bevmod_core.geometry import invert
 from bevmod_synth.camera import NEAR, Camera, CameraFrame, Rays
+from bevmod_synth.raycast import rotate
 from bevmod_synth.scene import DriveScene
 
 UNKNOWN = 1e10  # Middlebury's "unknown flow" (anything above 1e9)
@@ -46,15 +47,15 @@ def flow_ground_truth(
     for agent in np.unique(before.owner[before.owner >= 0]):
         m = before.owner == agent
         T_move = scene.T_map_object(agent, frame) @ invert(scene.T_map_object(agent, frame - 1))
-        points[m] = points[m] @ T_move[:3, :3].T + T_move[:3, 3]
-    cam = points.reshape(-1, 3) @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
+        points[m] = rotate(points[m], T_move[:3, :3]) + T_move[:3, 3]
+    cam = rotate(points.reshape(-1, 3), T_cam_map[:3, :3]) + T_cam_map[:3, 3]
     uv, depth = camera.project(cam)
     # sky: a direction, turned by the camera's rotation between the frames
     sky = before.sky.reshape(-1)
     if sky.any():
         R_before = scene.T_map_imu[frame - 1][:3, :3] @ T_imu_cam[:3, :3]
-        dirs = rays.dirs.reshape(-1, 3)[sky] @ R_before.T @ T_cam_map[:3, :3].T
-        hom = dirs @ camera.P[:, :3].T
+        dirs = rotate(rays.dirs.reshape(-1, 3)[sky], T_cam_map[:3, :3] @ R_before)
+        hom = rotate(dirs, camera.P[:, :3])
         uv[sky] = hom[:, :2] / hom[:, 2:3]
         depth[sky] = np.where(hom[:, 2] > 0, np.inf, -np.inf)
     grid = np.stack(np.meshgrid(np.arange(w), np.arange(h)), axis=-1).reshape(-1, 2)

@@ -84,6 +84,16 @@ class Primitives:
 _FIELDS = ("kind", "rotation", "centre", "half", "material", "colour", "owner")
 
 
+def rotate(v: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``v @ M.T`` for many vectors ``v`` (..., 3): einsum, as BLAS threads stall on tall, thin products."""
+    return np.einsum("...j,ij->...i", v, M)
+
+
+def dot(v: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``v @ w`` for many vectors ``v`` (..., 3) and one ``w`` (3,), without BLAS."""
+    return np.einsum("...j,j->...", v, w)
+
+
 def solid(kind: Kind, centre, half, material: int, colour, rotation: np.ndarray | None = None) -> Primitives:
     """One solid, in whatever frame its caller builds in."""
     return Primitives(
@@ -138,8 +148,8 @@ def _cylinder(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
 def _ellipsoid(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
     os, ds = o / half, d / half
     a = np.einsum("ij,ij->i", ds, ds)
-    b = 2 * ds @ os
-    c = os @ os - 1.0
+    b = 2 * dot(ds, os)
+    c = float(os @ os) - 1.0
     disc = b * b - 4 * a * c
     t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
     return np.where((disc >= 0) & (t > 0), t, np.inf)
@@ -205,7 +215,7 @@ def cast(
         o_local = R.T @ (origin - c)
         for r0, r1, c0, c1 in windows:
             sub = dirs[r0:r1, c0:c1].reshape(-1, 3)
-            hit = intersect(kind, o_local, sub @ R, half).reshape(r1 - r0, c1 - c0)
+            hit = intersect(kind, o_local, rotate(sub, R.T), half).reshape(r1 - r0, c1 - c0)
             window_t = t[r0:r1, c0:c1]
             closer = hit < window_t
             window_t[closer] = hit[closer]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from bevmod_synth.objects import REFLECTANCE, Material
-from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals
+from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals, rotate
 from bevmod_synth.textures import ground_albedo
 
 ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.8, 32)])
@@ -42,7 +42,7 @@ class Velodyne:
         road, crossing_s = ground
         T_map_velo = T_map_imu @ self.T_imu_velo
         R, origin = T_map_velo[:3, :3], T_map_velo[:3, 3]
-        dirs = self.dirs @ R.T
+        dirs = rotate(self.dirs, R)
         T_velo_map = np.linalg.inv(T_map_velo)
         rects = self._windows(prims.corners() @ T_velo_map[:3, :3].T + T_velo_map[:3, 3])
         hits = cast(origin, dirs, prims, rects, np.full(dirs.shape[:2], MAX_RANGE_M))
@@ -61,8 +61,8 @@ class Velodyne:
                 reflect[idx] = r * (0.4 + 0.6 * np.abs(map_dirs[idx, 2]))
                 continue
             Rp, cp = prims.rotation[label], prims.centre[label]
-            local = (points_map[idx] - cp) @ Rp
-            n = local_normals(int(prims.kind[label]), local, prims.half[label]) @ Rp.T
+            local = rotate(points_map[idx] - cp, Rp.T)
+            n = rotate(local_normals(int(prims.kind[label]), local, prims.half[label]), Rp)
             incidence = np.abs(np.einsum("ij,ij->i", n, map_dirs[idx]))
             reflect[idx] = REFLECTANCE[Material(int(prims.material[label]))] * (0.5 + 0.5 * incidence)
         reflect = np.clip(reflect + rng.normal(0, 0.02, len(reflect)), 0.0, 0.99)
