@@ -5,7 +5,7 @@ which it is seen in camera 2 within range (in between it may be hidden, then
 its occlusion says so). Annotators placed boxes on keyframes and the tool
 interpolated the frames between (state 2 and 1); the noise follows that
 pattern: an error drawn at each keyframe (a few centimetres across the line
-of sight, more along it for far objects, a degree or two of yaw) and
+of sight, up to a decimetre or two along it for far objects, a degree or two of yaw) and
 interpolated between keyframes; each track's box size is off by a few percent.
 """
 
@@ -177,7 +177,7 @@ def _pose_noise(rng: np.random.Generator, true: np.ndarray, keyframe: np.ndarray
     distance = np.maximum(np.linalg.norm(xy, axis=1), 1.0)
     radial = xy / distance[:, None]
     across = np.stack([-radial[:, 1], radial[:, 0]], axis=1)
-    along_sigma = 0.03 + 0.002 * distance  # 0.05 m at 10 m, 0.15 m at 60 m
+    along_sigma = 0.02 + 0.0015 * distance  # 0.035 m at 10 m, 0.11 m at 60 m
     err = np.zeros((len(keys), 6))
     err[:, :2] = radial * (along_sigma * rng.normal(size=len(keys)))[:, None] + across * rng.normal(
         0, 0.03, (len(keys), 1)
