@@ -1,7 +1,7 @@
 """Fixtures: two synthetic drives labelled with their flow cache, and small checkpoints to evaluate on them.
 
 Drives are `bevmod synth`'s (12 frames at 414x125), labelled on the labels'
-default 0.25 m grid; the checkpoints are the ``tiny`` preset's networks
+default 0.25 m grid; the checkpoints are small networks on the ``tiny`` preset's grid
 (0.5 m cells), so scoring moves the labels onto the model's grid. Random
 initialisation is enough to check what the report holds; the one trained run
 (one epoch) is there for what only a training run records (its split, its
@@ -10,7 +10,6 @@ inputs).
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))  # `eval_inputs`, importable by name from the tests
 
-from eval_inputs import Synthetic, random_checkpoint
+from eval_inputs import Synthetic, random_checkpoint, small
 
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import label_kitti
@@ -39,16 +38,15 @@ def synthetic(tmp_path_factory: pytest.TempPathFactory) -> Synthetic:
 
 @pytest.fixture(scope="session")
 def random_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Randomly initialised ``tiny`` networks saved by the model package: BEV with flow, and front view."""
+    """Randomly initialised small networks saved by the model package: BEV with flow, and front view."""
     folder = tmp_path_factory.mktemp("checkpoints") / "random"
-    return {v: random_checkpoint(folder / f"{v}.pt", preset("tiny", v).model) for v in ("flow", "front")}
+    return {v: random_checkpoint(folder / f"{v}.pt", small(preset("tiny", v).model)) for v in ("flow", "front")}
 
 
 @pytest.fixture(scope="session")
 def trained_run(synthetic: Synthetic, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A one-epoch training run of a small ``tiny`` network, drive 0002 held out for validation."""
+    """A one-epoch training run of a small network, drive 0002 held out for validation."""
     config = preset("tiny", "flow", epochs=1, batch_size=4, workers=0, val_drives=("*_0002_sync",))
-    small = dataclasses.replace(config.model, input_size=(128, 48), encoder_width=16)
     run = tmp_path_factory.mktemp("runs") / "tiny-flow"
-    train(synthetic.labels, synthetic.flow, run, config.with_changes(model=small))
+    train(synthetic.labels, synthetic.flow, run, config.with_changes(model=small(config.model)))
     return run / "best.pt"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,6 +21,11 @@ class Synthetic:
     kitti: Path
     labels: Path
     flow: Path
+
+
+def small(config: ModelConfig) -> ModelConfig:
+    """A network of the ``tiny`` preset shrunk further (input 128x48, encoders 16 wide), on the same 0.5 m grid."""
+    return dataclasses.replace(config, input_size=(128, 48), encoder_width=16)
 
 
 def random_checkpoint(path: Path, config: ModelConfig, seed: int = 0) -> Path:

@@ -11,7 +11,7 @@ import cv2
 import matplotlib.image
 import numpy as np
 import pytest
-from eval_inputs import DRIVES, FAST, random_checkpoint
+from eval_inputs import DRIVES, FAST, random_checkpoint, small
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -143,7 +143,7 @@ def test_flow_of_other_labels_is_refused(synthetic, random_checkpoints, tmp_path
 
 
 def test_checkpoints_on_different_grids_and_unknown_drives_are_refused(synthetic, random_checkpoints, tmp_path):
-    model = preset("tiny", "flow").model
+    model = small(preset("tiny", "flow").model)
     coarse = random_checkpoint(
         tmp_path / "coarse.pt", dataclasses.replace(model, grid=dataclasses.replace(model.grid, cell=1.0))
     )

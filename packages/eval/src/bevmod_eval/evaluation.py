@@ -105,7 +105,18 @@ class Evaluated:
     train_config: TrainConfig
     trained_on: dict[str, Any]  # the checkpoint's record of its training inputs and split ({} when it has none)
     notes: list[str] = field(default_factory=list)
-    dataset: FrameDataset | None = None
+    _dataset: FrameDataset | None = None  # set once the frames are chosen
+
+    def prepare(self, labels: LabelsReader, flow: FlowCacheReader, samples: list[Sample]) -> None:
+        """Make the network's inputs for the scored frames, as the train package makes them (no augmentation)."""
+        self._dataset = FrameDataset(labels, flow, samples, self.train_config, augment=False)
+
+    @property
+    def dataset(self) -> FrameDataset:
+        """The network's inputs on the scored frames, made by the train package as in training."""
+        if self._dataset is None:
+            raise RuntimeError("the frames to score are not chosen yet")
+        return self._dataset
 
     @property
     def head(self) -> str:
@@ -141,7 +152,7 @@ def evaluate(
         samples, selection = _choose_samples(labels, flow, evaluated, config)
         class_values = _class_values(labels, config)
         for item in evaluated:
-            item.dataset = FrameDataset(labels, flow, samples, item.train_config, augment=False)
+            item.prepare(labels, flow, samples)
             if item.train_config.classes != config.classes:
                 item.notes.append(f"trained on classes {item.train_config.classes!r}, scored on {config.classes!r}")
         resample = GridResampler(labels.grid, grid)
@@ -425,24 +436,28 @@ def _shown_frames(
     config: EvalConfig,
 ) -> list[ShownFrame]:
     """The hard and good frames of this checkpoint, predicted again (cheaper than keeping every prediction)."""
-    assert item.dataset is not None
+    dataset = item.dataset
     number = {(s.drive, s.frame): i for i, s in enumerate(samples)}
+    chosen = choose_frames(metrics.frames, config.shown_good, config.shown_hard, config.shown_min_gap)
+    if not chosen:
+        return []
+    items = [dataset[number[result.key]] for _, result in chosen]
+    batch = {key: torch.stack([x[key] for x in items]) for key in items[0]}
+    prob = predict(item, batch, next(item.checkpoint.model.parameters()).device)["bev"]
     shown = []
-    device = next(item.checkpoint.model.parameters()).device
-    for kind, result in choose_frames(metrics.frames, config.shown_good, config.shown_hard, config.shown_min_gap):
+    for (kind, result), p in zip(chosen, prob, strict=True):
         drive, frame = result.key
-        batch = {k: v[None] for k, v in item.dataset[number[result.key]].items()}
-        prob = predict(item, batch, device)["bev"][0]
         moving, static, _ = ground_truth(labels, Sample(drive, frame), resample, class_values)
+        image = labels.image(drive, frame)
         shown.append(
             ShownFrame(
                 kind,
                 drive,
                 frame,
                 result.moving_iou,
-                labels.image(drive, frame),
-                prob[0] >= config.threshold,
-                prob[1] >= config.threshold,
+                image,
+                p[0] >= config.threshold,
+                p[1] >= config.threshold,
                 moving,
                 static,
             )

@@ -44,9 +44,8 @@ def ratio(numerator: float, denominator: float) -> float | None:
 
 def mean_defined(*values: float | None) -> float | None:
     """The mean of values that are all defined, else None (a mean over an undefined class is undefined)."""
-    if any(v is None for v in values):
-        return None
-    return float(np.mean(values))
+    defined = [v for v in values if v is not None]
+    return float(np.mean(defined)) if len(defined) == len(values) else None
 
 
 @dataclass(frozen=True)

@@ -7,9 +7,12 @@ CUDA, so a figure is the time until the prediction is usable on the host.
 
 from __future__ import annotations
 
+import functools
+import os
 import platform
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,9 +26,19 @@ def device_info(device: torch.device) -> dict[str, Any]:
     if device.type == "cuda":
         info["name"] = torch.cuda.get_device_name(device)
     else:
-        cpu = platform.processor() or platform.machine()
-        info["name"] = f"CPU ({cpu}, {torch.get_num_threads()} torch threads)"
+        info["cpu_count"] = os.cpu_count()
+        info["name"] = f"CPU {cpu_model()} ({os.cpu_count()} cores, {torch.get_num_threads()} torch threads)"
     return info
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux's /proc/cpuinfo), else what the platform module knows."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
 
 
 def synchronize(device: torch.device) -> None:
@@ -65,8 +78,7 @@ def model_speed(
             motion = torch.randn(batch, config.motion_channels, height, width, device=device)
         P_batch = P.float().expand(batch, 3, 4)
 
-        inputs = (rgb, motion, P_batch)
-        seconds = time_calls(lambda inputs=inputs: _infer(model, *inputs), device, warmup, iterations)
+        seconds = time_calls(functools.partial(_infer, model, rgb, motion, P_batch), device, warmup, iterations)
         results[str(batch)] = {"ms_per_batch": 1000 * seconds, "fps": batch / seconds}
     return results
 
