@@ -6,16 +6,19 @@
 Each setting writes a whole drive with `bevmod_synth.generate` (one process,
 one core: the generator is numpy on one thread), so the figure includes the
 scene, the PNG encoding, the tracklets and the OXTS. The per-part table times
-the rendering steps alone on the same frames.
+the rendering steps alone on the same frames. CPU seconds (process time) are
+printed beside wall seconds: on a shared machine they are the fairer figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import platform
 import tempfile
 import time
+from collections.abc import Iterator
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
@@ -52,14 +55,15 @@ def machine() -> str:
 
 def whole_drives(frames: int, seed: int) -> None:
     print(f"\nwhole drives, 1 drive x {frames} frames at 1242x375 (seed {seed}):")
-    print(f"{'setting':28s} {'s/frame':>8s} {'frames/s':>9s}")
+    print(f"{'setting':28s} {'s/frame':>8s} {'frames/s':>9s} {'CPU s/frame':>12s}")
     for name, options in SETTINGS.items():
         with tempfile.TemporaryDirectory() as tmp:
             config = SynthConfig(drives=1, frames=frames, seed=seed, **options)
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             generate(Path(tmp), config)
             seconds = (time.perf_counter() - start) / frames
-        print(f"{name:28s} {seconds:8.3f} {1 / seconds:9.2f}")
+            cpu_seconds = (time.process_time() - cpu) / frames
+        print(f"{name:28s} {seconds:8.3f} {1 / seconds:9.2f} {cpu_seconds:12.3f}")
 
 
 def parts(frames: int, seed: int) -> None:
@@ -71,32 +75,32 @@ def parts(frames: int, seed: int) -> None:
     T_imu_cam = invert(calib.T_cam2_imu)
     velodyne = Velodyne(invert(calib.T_velo_imu))
     crossing = scene.traffic.junction.s if scene.traffic.junction else None
-    times: dict[str, list[float]] = {"camera (ray cast + shading)": [], "velodyne scan": [], "flow ground truth": []}
+    wall: dict[str, list[float]] = {"camera (ray cast + shading)": [], "velodyne scan": [], "flow ground truth": []}
+    cpu: dict[str, list[float]] = {name: [] for name in wall}
     previous = None
     for f in range(frames):
         prims = scene.prims_at(f)
-        start = time.perf_counter()
-        shot = render(
-            camera,
-            scene.T_map_imu[f] @ T_imu_cam,
-            prims,
-            (scene.road, crossing),
-            scene.lighting,
-            scene.texture_seed,
-            rays,
-        )
-        times["camera (ray cast + shading)"].append(time.perf_counter() - start)
-        start = time.perf_counter()
-        scan = velodyne.scan(scene.T_map_imu[f], prims, (scene.road, crossing), scene.texture_seed, (seed, 1, f))
-        times["velodyne scan"].append(time.perf_counter() - start)
+        T_map_cam = scene.T_map_imu[f] @ T_imu_cam
+        with _timed(wall, cpu, "camera (ray cast + shading)"):
+            shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, rays)
+        with _timed(wall, cpu, "velodyne scan"):
+            scan = velodyne.scan(scene.T_map_imu[f], prims, (scene.road, crossing), scene.texture_seed, (seed, 1, f))
         if previous is not None:
-            start = time.perf_counter()
-            flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
-            times["flow ground truth"].append(time.perf_counter() - start)
+            with _timed(wall, cpu, "flow ground truth"):
+                flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
         previous = shot
     print(f"\nparts, median over {frames} frames ({len(scene.traffic.agents)} agents; last scan {len(scan)} points):")
-    for name, values in times.items():
-        print(f"{name:28s} {np.median(values):8.3f} s")
+    print(f"{'part':28s} {'s':>8s} {'CPU s':>8s}")
+    for name, values in wall.items():
+        print(f"{name:28s} {np.median(values):8.3f} {np.median(cpu[name]):8.3f}")
+
+
+@contextlib.contextmanager
+def _timed(wall: dict[str, list[float]], cpu: dict[str, list[float]], name: str) -> Iterator[None]:
+    start, cpu_start = time.perf_counter(), time.process_time()
+    yield
+    wall[name].append(time.perf_counter() - start)
+    cpu[name].append(time.process_time() - cpu_start)
 
 
 def main() -> None:
