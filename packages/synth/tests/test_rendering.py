@@ -10,7 +10,7 @@ import pytest
 
 from bevmod_core.geometry import box_corners, invert, rot_z
 from bevmod_core.kitti import Occlusion, Truncation, find_drives
-from bevmod_synth.camera import Camera, render
+from bevmod_synth.camera import Camera, render, sensor_noise
 from bevmod_synth.flow import UNKNOWN, read_flo
 from bevmod_synth.scene import build_scene
 
@@ -36,7 +36,8 @@ def test_the_id_buffer_fills_the_projected_tracklet_boxes(exact_root, exact_conf
     T_map_cam = scene.T_map_imu[frame] @ invert(calib.T_cam2_imu)
     crossing = scene.traffic.junction.s if scene.traffic.junction else None
     shot = render(camera, T_map_cam, scene.prims_at(frame), (scene.road, crossing), scene.lighting, scene.texture_seed)
-    np.testing.assert_array_equal(shot.rgb, drive.image(frame), "the written frame is this rendering")
+    written = sensor_noise(shot.rgb, (exact_config.seed, 1, frame))
+    np.testing.assert_array_equal(written, drive.image(frame), "the written frame is this rendering")
     w = exact_config.image_size[0]
     checked = 0
     for tracklet, obj in zip(drive.tracklets, truth["objects"], strict=True):

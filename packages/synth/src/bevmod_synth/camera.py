@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from bevmod_core.geometry import invert
@@ -147,7 +148,9 @@ def render(
         )
         light = lighting.ambient + lighting.diffuse * np.clip(dot(n_local, Rp.T @ lighting.sun), 0.0, None)
         rgb[idx] = albedo * light[:, None]
-    _contact_shadows(rgb.reshape(h, w, 3), points.reshape(h, w, 3), hits.prim == GROUND, camera, T_map_cam, prims)
+    on_ground = hits.prim == GROUND
+    _sun_shadows(rgb.reshape(h, w, 3), points.reshape(h, w, 3), on_ground, camera, T_map_cam, prims, lighting)
+    _contact_shadows(rgb.reshape(h, w, 3), points.reshape(h, w, 3), on_ground, camera, T_map_cam, prims)
     solid_hit = np.isfinite(t)
     haze = np.zeros(h * w)
     haze[solid_hit] = 1.0 - np.exp(-t[solid_hit] * rays.norms.ravel()[solid_hit] / HAZE_M)
@@ -186,6 +189,70 @@ def _sky(dirs: np.ndarray, seed: int) -> np.ndarray:
     cloud = noise(az * 8.0, e * 25.0, 1.0, seed + 101)
     cloud = np.clip((cloud - 0.45) * 2.5, 0, 1) * 0.35
     return np.clip(base * (1 - cloud[:, None]) + 0.93 * cloud[:, None], 0, 1)
+
+
+def _sun_shadows(
+    rgb: np.ndarray,
+    points: np.ndarray,
+    ground: np.ndarray,
+    camera: Camera,
+    T_map_cam: np.ndarray,
+    prims: Primitives,
+    lighting: Lighting,
+) -> None:
+    """Darken the road where a solid stands between it and the sun (to ambient light only).
+
+    A convex solid's shadow on the plane z = 0 is the convex hull of its corners
+    slid along the sun's direction onto the plane; solids' bounding boxes stand in
+    for them (tree crowns cast box-like shadows). Shadows fall on the road only.
+    """
+    sun = lighting.sun
+    if sun[2] < 0.05:
+        return
+    factor = lighting.ambient / (lighting.ambient + lighting.diffuse * sun[2])
+    corners = prims.corners()
+    flat = corners[..., :2] - corners[..., 2:3] / sun[2] * sun[:2]
+    lo, hi = flat.min(axis=1), flat.max(axis=1)
+    tall = corners[..., 2].max(axis=1) > 0.3
+    footprints = Primitives(
+        kind=np.zeros(len(prims), np.int8),
+        rotation=np.broadcast_to(np.eye(3), (len(prims), 3, 3)),
+        centre=np.c_[(lo + hi) / 2, np.full(len(prims), 0.01)],
+        half=np.c_[(hi - lo) / 2, np.full(len(prims), 0.01)],
+        material=prims.material,
+        colour=prims.colour,
+        owner=prims.owner,
+    )
+    # the ground plane maps to the image by a homography, so each shadow is a convex polygon there too
+    T_cam_map = invert(T_map_cam)
+    shade = np.zeros(ground.shape, dtype=np.uint8)
+    for p, windows in enumerate(screen_rects(camera, T_cam_map, footprints)):
+        if not (tall[p] and windows):
+            continue
+        hull = cv2.convexHull(flat[p].astype(np.float32)).reshape(-1, 2).astype(np.float64)
+        polygon = _clip_polygon_to_near(rotate(np.c_[hull, np.zeros(len(hull))], T_cam_map[:3, :3]) + T_cam_map[:3, 3])
+        if len(polygon) >= 3:
+            uv, _ = camera.project(polygon)
+            cv2.fillConvexPoly(shade, np.round(uv * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
+    rgb[(shade > 0) & ground] *= factor
+
+
+def _clip_polygon_to_near(polygon: np.ndarray) -> np.ndarray:
+    """The part of a convex polygon (camera frame, (N, 3) in order) in front of the near plane."""
+    out = []
+    for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+        if a[2] >= NEAR:
+            out.append(a)
+        if (a[2] - NEAR) * (b[2] - NEAR) < 0:
+            out.append(a + (NEAR - a[2]) / (b[2] - a[2]) * (b - a))
+    return np.array(out).reshape(-1, 3)
+
+
+def sensor_noise(rgb: np.ndarray, seed: tuple[int, ...]) -> np.ndarray:
+    """The image as a camera records it: with about 1.2 grey levels of read noise, the same for the same seed."""
+    rng = np.random.default_rng(np.random.SeedSequence(list(seed)))
+    noisy = rgb.astype(np.float32) + rng.normal(0.0, 1.2, rgb.shape).astype(np.float32)
+    return np.clip(np.round(noisy), 0, 255).astype(np.uint8)
 
 
 def _contact_shadows(

@@ -24,7 +24,7 @@ from bevmod_core.kitti.oxts import format_timestamp_ns
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance
 from bevmod_synth.calibration import write_calibration
-from bevmod_synth.camera import Camera, Rays, render
+from bevmod_synth.camera import Camera, Rays, render, sensor_noise
 from bevmod_synth.config import DATE, SynthConfig
 from bevmod_synth.ego import T_world_imu, format_packet
 from bevmod_synth.flow import flow_ground_truth, write_flo, write_valid
@@ -137,7 +137,7 @@ def _write_drive(
         prims = scene.prims_at(f)
         T_map_cam = scene.T_map_imu[f] @ T_imu_cam
         shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, rays)
-        _write_png(tmp / "image_02" / "data" / f"{f:010d}.png", shot.rgb)
+        _write_png(tmp / "image_02" / "data" / f"{f:010d}.png", sensor_noise(shot.rgb, (config.seed, number, f)))
         vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
         if config.write_velodyne:
             scan = velodyne.scan(
