@@ -94,6 +94,17 @@ def test_predictions_mcap_decodes_and_lies_on_the_labels_timestamps(report_dir, 
     _, _, grid = by_topic[bev_topic(flow_name)][0]
     layers = grid_layers(grid)
     assert layers["moving"].shape == (100, 100) and set(np.unique(layers["moving"])) <= {0, 1}
+    # drawn where the labels' grid is, so that the two overlay in Foxglove's 3D panel
+    with open(synthetic.labels, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        _, _, _, labels_grid = next(reader.iter_decoded_messages(topics=["/bev/labels"]))
+
+    def pose(g):
+        p, q = g.pose.position, g.pose.orientation
+        return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+
+    assert grid.frame_id == labels_grid.frame_id
+    np.testing.assert_allclose(pose(grid), pose(labels_grid), atol=1e-9)
 
 
 def test_an_oracle_scores_full_marks(synthetic, random_checkpoints, tmp_path, monkeypatch):

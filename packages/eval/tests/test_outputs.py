@@ -43,7 +43,7 @@ def test_grid_pose_maps_cells_to_camera_points():
     # the centre of cell (row 0, col 0) in the grid's own frame is (0.25, 0.25, 0)
     point = T @ np.array([0.25, 0.25, 0.0, 1.0])
     x, z = GRID.to_metric(np.array([0.5]), np.array([0.5]))
-    np.testing.assert_allclose(point[:3], [x[0], 0.0, z[0]])
+    np.testing.assert_allclose(point[:3], [x[0], 1.65, z[0]])  # on the road, where the labels' grid lies
     assert np.isclose(np.linalg.det(T[:3, :3]), 1.0)
 
 

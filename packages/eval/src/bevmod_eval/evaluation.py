@@ -90,6 +90,8 @@ class EvalConfig:
             )
         if min(self.speed_batch_sizes, default=0) < 1 or self.speed_iterations < 1 or self.pipeline_frames < 1:
             raise ConfigError("speed batch sizes, iterations and pipeline frames must be at least 1")
+        if self.speed_warmup < 0:
+            raise ConfigError(f"speed warm-up runs must be >= 0, got {self.speed_warmup}")
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "speed_batch_sizes": list(self.speed_batch_sizes)}
@@ -165,6 +167,7 @@ def evaluate(
                 "checkpoints": {item.name: sha256_file(item.path) for item in evaluated},
             },
         )
+        _forget_earlier_report(out_dir)
         scores = _score(labels, samples, evaluated, grid, resample, class_values, out_dir, provenance, config, progress)
         shown = {
             item.name: _shown_frames(labels, samples, item, scores[item.name], resample, class_values, config)
@@ -195,6 +198,12 @@ def evaluate(
 # ---------------------------------------------------------------------------- inputs and their checks
 
 
+def _forget_earlier_report(out_dir: Path) -> None:
+    """report.json is written last, as the sign of a complete report: an earlier one goes before anything new."""
+    for name in ("report.json", "report.md"):
+        (out_dir / name).unlink(missing_ok=True)
+
+
 def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -211,12 +220,17 @@ def _open_checkpoint(path: Path, labels: LabelsReader, flow: FlowCacheReader, de
     if "train_config" in extra:
         train_config = TrainConfig.from_dict(extra["train_config"])
     else:  # a checkpoint saved by the model package alone: the variant its configuration is, no augmentation
-        variant = next(
-            name
-            for name, fields in VARIANTS.items()
-            if all(getattr(checkpoint.config, k) == v for k, v in fields.items())
-        )
-        train_config = TrainConfig(preset="none", variant=variant, model=checkpoint.config, flip_probability=0.0)
+        config = checkpoint.config
+        variants = [
+            name for name, fields in VARIANTS.items() if all(getattr(config, k) == v for k, v in fields.items())
+        ]
+        if not variants:
+            raise ConfigError(
+                f"its model (motion {config.motion!r}, head {config.head!r}, view transform "
+                f"{config.view_transform!r}) is none of the train package's variants, whose inputs eval makes",
+                path,
+            )
+        train_config = TrainConfig(preset="none", variant=variants[0], model=config, flip_probability=0.0)
     trained_on = {"inputs": extra.get("inputs", {}), "split": extra.get("split", {})}
     item = Evaluated(path.stem, path, checkpoint, train_config, trained_on)
     trained_labels = trained_on["inputs"].get("labels", {}).get("artifact_id")
