@@ -15,6 +15,7 @@ _WALLS = np.array(
      [0.58, 0.55, 0.50], [0.80, 0.75, 0.60], [0.55, 0.40, 0.32]]
 )  # fmt: skip
 _METAL = (0.32, 0.33, 0.35)
+CLEARANCE_M = 4.0  # nothing of the scenery hangs lower than this over the road
 _BARK = (0.28, 0.21, 0.15)
 
 
@@ -48,8 +49,8 @@ def _buildings(
     while s < span[1]:
         width = float(rng.uniform(8.0, 30.0))
         curvature = float(road.curvature(s)[0])
-        if curvature * side > 0:  # inside a bend a straight façade bows towards the road: keep that under 1 m
-            width = min(width, max(6.0, np.sqrt(8.0 * (1.0 / abs(curvature) - sec.building_line))))
+        if curvature * side > 0:  # inside a bend a straight façade's ends reach towards the road: under 0.4 m
+            width = min(width, max(6.0, np.sqrt(8.0 * 0.4 * (1.0 / abs(curvature) - sec.building_line))))
         depth = float(rng.uniform(9.0, 16.0))
         height = float(rng.choice([rng.uniform(6.0, 10.0), rng.uniform(10.0, 22.0)]))
         centre = s + width / 2
@@ -93,12 +94,12 @@ def _tree(rng: np.random.Generator, road: Road, s: float, d: float) -> list[Prim
     R, p = _upright(road, s, d)
     trunk_h, trunk_r = float(rng.uniform(1.8, 3.2)), float(rng.uniform(0.12, 0.25))
     crown = np.array([rng.uniform(1.4, 2.8), rng.uniform(1.4, 2.8), rng.uniform(1.5, 3.0)])
+    # street trees are pruned to clear traffic: the crown starts above the tallest truck
+    crown_z = max(trunk_h + 0.7 * crown[2], CLEARANCE_M + crown[2])
     green = np.array([0.20, 0.38, 0.12]) * rng.uniform(0.7, 1.2) + rng.normal(0, 0.02, 3)
     return [
-        solid(Kind.CYLINDER, [0, 0, trunk_h / 2], [trunk_r, trunk_r, trunk_h / 2], Material.BARK, _BARK).placed(R, p),
-        solid(Kind.ELLIPSOID, [0, 0, trunk_h + 0.7 * crown[2]], crown, Material.FOLIAGE, np.clip(green, 0, 1)).placed(
-            R, p
-        ),
+        solid(Kind.CYLINDER, [0, 0, crown_z / 2], [trunk_r, trunk_r, crown_z / 2], Material.BARK, _BARK).placed(R, p),
+        solid(Kind.ELLIPSOID, [0, 0, crown_z], crown, Material.FOLIAGE, np.clip(green, 0, 1)).placed(R, p),
     ]
 
 

@@ -159,7 +159,8 @@ def sample_traffic(rng: np.random.Generator, road: Road, duration: float) -> Tra
             start = (0, ego_s + float(rng.uniform(-20.0, 70.0)))
             motions = _platoon(rng, [m.size_lwh[0] for m in models], v0, junction, lane, t0, t1, anchor=start)
         for model, motion in zip(models, motions, strict=True):
-            agents.append(Agent(model, "driving", AlongRoad(motion, direction, lane.d + float(rng.normal(0, 0.12)))))
+            offset = float(np.clip(rng.normal(0, 0.12), -0.25, 0.25))  # in lane: clear of the next lane and the kerb
+            agents.append(Agent(model, "driving", AlongRoad(motion, direction, lane.d + offset)))
     assert ego is not None
     for direction in (1, -1) if sec.bike_lane > 0 else ():
         models = [sample_object(rng, "Cyclist") for _ in range(int(rng.integers(0, 3)))]
