@@ -1,9 +1,11 @@
-"""End to end on a real labels MCAP: the KITTI sample labelled with bevmod_label, then its flow cached."""
+"""End to end on labels MCAPs made by bevmod_label: of the real KITTI sample, and of synthetic drives whose
+ground-truth flow `bevmod_synth` writes."""
 
 from __future__ import annotations
 
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
@@ -11,8 +13,9 @@ from bevmod_core.errors import InputError, StaleArtifactError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import BEVGrid
 from bevmod_core.labels import LabelsReader
-from bevmod_flow import FlowConfig, compute_flow, flow_cache
+from bevmod_flow import FlowConfig, compute_flow, endpoint_error, flow_cache, read_flo
 from bevmod_label import LabelConfig, label_kitti
+from bevmod_synth import SynthConfig, generate
 
 DRIVE = "2011_09_26_drive_0001_sync"
 
@@ -57,3 +60,30 @@ def test_labels_without_camera_frames_are_refused(kitti_sample, tmp_path):
     with pytest.raises(InputError, match="labels MCAP does not exist"):
         flow_cache(tmp_path / "missing.mcap", tmp_path / "flow.h5")
     assert not (tmp_path / "flow.h5").exists() and not (tmp_path / "flow.h5.parts").exists()
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """Two synthetic drives of 6 frames at 310x94 with ground-truth flow, and their labels MCAP."""
+    folder = tmp_path_factory.mktemp("synthetic")
+    config = SynthConfig(drives=2, frames=6, image_size=(310, 94), write_velodyne=False, write_flow=True)
+    drives = generate(folder / "kitti", config).drives
+    label_kitti(folder / "kitti", folder / "labels.mcap")
+    return drives, folder / "labels.mcap"
+
+
+def test_synthetic_drives_get_flow_close_to_their_ground_truth(synthetic, tmp_path):
+    drives, labels = synthetic
+    summary = flow_cache(labels, tmp_path / "flow.h5", workers=2)
+    assert (summary.drives, summary.frames, summary.computed) == (2, 10, 10)
+    with FlowCacheReader(tmp_path / "flow.h5") as cache:
+        for drive in drives:
+            for frame in range(1, 6):
+                truth = read_flo(drive.path / "flow" / f"{frame:010d}.flo")
+                valid = cv2.imread(str(drive.path / "flow" / f"{frame:010d}_valid.png"), cv2.IMREAD_GRAYSCALE) > 0
+                truth[~valid] = np.nan
+                # DIS measures 0.9-2.1 px here, zero flow 4-8 px.
+                assert endpoint_error(cache.flow(drive.name, frame), truth) < 0.5 * endpoint_error(
+                    np.zeros_like(truth), truth
+                )
+    assert flow_cache(labels, tmp_path / "flow.h5", workers=2).computed == 0

@@ -23,6 +23,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -460,7 +461,12 @@ def _compute(
         finally:
             worker.close()
         return
-    # spawn: the parent may hold threads (progress bars, OpenCV), which fork would copy mid-state.
+    # spawn: the parent may hold threads (progress bars, OpenCV), which fork would copy mid-state. An executor,
+    # not a Pool: a worker that dies or fails to start breaks it with an error instead of being replaced forever.
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_start_worker, initargs=(open_source, config)) as pool:
-        yield from pool.imap_unordered(_run_segment, segments)
+    executor = ProcessPoolExecutor(workers, context, initializer=_start_worker, initargs=(open_source, config))
+    try:
+        for future in as_completed([executor.submit(_run_segment, segment) for segment in segments]):
+            yield future.result()
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
