@@ -21,7 +21,7 @@ writes into files under temporary names and renames them when closed.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -209,11 +209,3 @@ class FlowCacheReader:
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.path = state["path"]
         self._open()
-
-
-def frames_by_drive(keys: Iterable[tuple[str, int]]) -> dict[str, list[int]]:
-    """Group (drive, frame) keys into ascending frame lists per drive."""
-    grouped: dict[str, list[int]] = {}
-    for drive, frame in sorted(keys):
-        grouped.setdefault(drive, []).append(frame)
-    return grouped
