@@ -50,11 +50,16 @@ def machine() -> str:
     with contextlib.suppress(OSError):
         lines = Path("/proc/cpuinfo").read_text().splitlines()
         cpu = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), cpu)
-    load = " ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "n/a"
     return (
         f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()} | "
-        f"load average {load} | python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}"
+        f"{load_average()} | python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}"
     )
+
+
+def load_average() -> str:
+    """Others' work on a shared machine slows every figure: say how busy it was."""
+    loads = os.getloadavg() if hasattr(os, "getloadavg") else ()
+    return "load average " + (" ".join(f"{x:.1f}" for x in loads) or "n/a")
 
 
 def config_of(name: str, size: tuple[int, int]) -> ModelConfig:
@@ -142,6 +147,7 @@ def main() -> None:
                             cells.append(min(pass_seconds(run, iterations)))
                 row = f"{name:16} {size[0]:>4}x{size[1]:<4} {parameters(model) / 1e6:>6.1f}M {flops:>6.1f} {batch:>5}"
                 print(row, *(f"{t * 1000:>12.0f} ms" for t in cells), f"  {batch / min(cells):>8.2f}", flush=True)
+    print(f"at the end: {load_average()}")
 
 
 if __name__ == "__main__":

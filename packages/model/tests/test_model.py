@@ -1,14 +1,15 @@
 import json
 
+import numpy as np
 import pytest
 import torch
 
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model
-from bevmod_model.model import bev_grid_at_stride
+from bevmod_model.model import FlatGroundIPM, LiftSplat, bev_grid_at_stride, projection_at_stride
 
-from .helpers import inputs, light_config, projection
+from .helpers import KITTI_P, inputs, light_config, projection
 
 BEV_VIEWS = [("bev", "learned"), ("bev", "ipm"), ("bev", "lift")]
 HEADS = [*BEV_VIEWS, ("front", "none")]
@@ -125,3 +126,41 @@ def test_invalid_configs_are_config_errors(changes):
 def test_unknown_config_keys_are_refused():
     with pytest.raises(ConfigError, match="unknown model configuration keys"):
         ModelConfig.from_dict({**ModelConfig().to_dict(), "dropout": 0.1})
+
+
+def test_ipm_view_samples_a_map_at_its_stride_where_the_full_size_P_projects_each_cell():
+    # Maps whose channels hold the input pixel each of their pixels is centred on: stride * j.
+    grids = [bev_grid_at_stride(BEVGrid(), stride) for stride in (2, 4, 8, 16, 32)]
+    maps = []
+    for stride in (2, 4, 8, 16, 32):
+        h, w = -(-375 // stride), -(-1242 // stride)
+        v, u = torch.meshgrid(torch.arange(h) * float(stride), torch.arange(w) * float(stride), indexing="ij")
+        maps.append(torch.stack([u, v])[None])
+    warped = FlatGroundIPM(grids, 1.65, 0.0)(maps, torch.from_numpy(KITTI_P).float()[None])
+    for stride, grid, bev in zip((2, 4, 8, 16, 32), grids, warped, strict=True):
+        x, z = grid.cell_centers()
+        h = np.c_[x.ravel(), np.full(x.size, 1.65), z.ravel(), np.ones(x.size)] @ KITTI_P.T
+        uv = (h[:, :2] / h[:, 2:]).reshape(*grid.shape, 2)
+        inside = (h[:, 2].reshape(grid.shape) > 0) & (uv[..., 0] > stride) & (uv[..., 0] < 1242 - 2 * stride)
+        inside &= (uv[..., 1] > stride) & (uv[..., 1] < 375 - 2 * stride)
+        assert inside.any()
+        np.testing.assert_allclose(bev[0, 0].numpy()[inside], uv[..., 0][inside], rtol=1e-4)
+        np.testing.assert_allclose(bev[0, 1].numpy()[inside], uv[..., 1][inside], rtol=1e-4)
+
+
+def test_lift_puts_a_pixel_at_a_depth_into_the_cell_under_that_point():
+    grid = bev_grid_at_stride(BEVGrid(), 8)
+    lift = LiftSplat([grid] * 5, (1,) * 5, 1.65, 0.0, bins=32)
+    h, w = 47, 156  # 1242x375 at stride 8
+    i, j, d = 40, 70, 5  # a pixel low in the image, 5th depth bin
+    features = torch.zeros(1, 1, h, w)
+    features[0, 0, i, j] = 1.0
+    depth_probs = torch.zeros(1, 32, h, w)
+    depth_probs[0, d, i, j] = 1.0
+    bev = lift.splat(features, depth_probs, projection_at_stride(torch.from_numpy(KITTI_P).float()[None], 8), grid)
+    # The same point by solving depth * (u, v, 1) = M X + p, at the input pixel (8 j, 8 i).
+    depth = float(lift.depths[d])
+    X = np.linalg.solve(KITTI_P[:, :3], depth * np.array([8.0 * j, 8.0 * i, 1.0]) - KITTI_P[:, 3])
+    col, row = grid.to_pixel(X[0], X[2])
+    assert bev.sum() == pytest.approx(1.0)
+    assert bev[0, 0, int(row), int(col)] == pytest.approx(1.0)
