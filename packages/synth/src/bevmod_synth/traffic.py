@@ -316,9 +316,9 @@ def _pedestrians(
             Standing(float(x[0]), float(y[0]), float(rng.uniform(-np.pi, np.pi))),
         )
 
-    for _ in range(int(rng.poisson(1.5 + travel / 40.0))):
+    for _ in range(int(rng.poisson(2.5 + travel / 30.0))):
         people.append([walker() for _ in range(8)])
-    for _ in range(int(rng.poisson(1.0 + travel / 80.0))):
+    for _ in range(int(rng.poisson(0.8 + travel / 100.0))):
         people.append([stander() for _ in range(8)])
     if junction is not None:
         for _ in range(int(rng.integers(0, 5))):
