@@ -38,9 +38,11 @@ def synthetic(tmp_path_factory: pytest.TempPathFactory) -> Synthetic:
 
 @pytest.fixture(scope="session")
 def random_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """Randomly initialised small networks saved by the model package: BEV with flow, and front view."""
+    """Randomly initialised small networks saved by the model package: the variants of the paper's Table 2."""
     folder = tmp_path_factory.mktemp("checkpoints") / "random"
-    return {v: random_checkpoint(folder / f"{v}.pt", small(preset("tiny", v).model)) for v in ("flow", "front")}
+    return {
+        v: random_checkpoint(folder / f"{v}.pt", small(preset("tiny", v).model)) for v in ("flow", "rgb_prev", "front")
+    }
 
 
 @pytest.fixture(scope="session")

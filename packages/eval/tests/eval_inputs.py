@@ -14,6 +14,8 @@ from bevmod_model import ModelConfig, build_model, save_checkpoint
 DRIVES = ("2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync")
 # Small timing runs: the figures are not asserted on, only that they are there.
 FAST = EvalConfig(speed_batch_sizes=(1, 2), speed_warmup=1, speed_iterations=1, pipeline_frames=2, shown_min_gap=3)
+# For tests about what is scored: the least timing, no predictions.mcap.
+QUICK = EvalConfig(speed_batch_sizes=(1,), speed_warmup=0, speed_iterations=1, pipeline_frames=1, predictions=False)
 
 
 @dataclass(frozen=True)
