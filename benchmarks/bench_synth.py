@@ -74,7 +74,6 @@ def parts(frames: int, seed: int) -> None:
     scene = build_scene(seed, 1, frames)
     T_imu_cam = invert(calib.T_cam2_imu)
     velodyne = Velodyne(invert(calib.T_velo_imu))
-    crossing = scene.traffic.junction.s if scene.traffic.junction else None
     wall: dict[str, list[float]] = {"camera (ray cast + shading)": [], "velodyne scan": [], "flow ground truth": []}
     cpu: dict[str, list[float]] = {name: [] for name in wall}
     previous = None
@@ -82,9 +81,9 @@ def parts(frames: int, seed: int) -> None:
         prims = scene.prims_at(f)
         T_map_cam = scene.T_map_imu[f] @ T_imu_cam
         with _timed(wall, cpu, "camera (ray cast + shading)"):
-            shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, rays)
+            shot = render(camera, T_map_cam, prims, scene.ground, scene.lighting, scene.texture_seed, rays)
         with _timed(wall, cpu, "velodyne scan"):
-            scan = velodyne.scan(scene.T_map_imu[f], prims, (scene.road, crossing), scene.texture_seed, (seed, 1, f))
+            scan = velodyne.scan(scene.T_map_imu[f], prims, scene.ground, scene.texture_seed, (seed, 1, f))
         if previous is not None:
             with _timed(wall, cpu, "flow ground truth"):
                 flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)

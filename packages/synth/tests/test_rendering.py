@@ -34,8 +34,7 @@ def test_the_id_buffer_fills_the_projected_tracklet_boxes(exact_root, exact_conf
     scene = build_scene(exact_config.seed, 1, exact_config.frames)
     camera = Camera(calib.P_cam2(exact_config.image_size), exact_config.image_size)
     T_map_cam = scene.T_map_imu[frame] @ invert(calib.T_cam2_imu)
-    crossing = scene.traffic.junction.s if scene.traffic.junction else None
-    shot = render(camera, T_map_cam, scene.prims_at(frame), (scene.road, crossing), scene.lighting, scene.texture_seed)
+    shot = render(camera, T_map_cam, scene.prims_at(frame), scene.ground, scene.lighting, scene.texture_seed)
     written = sensor_noise(shot.rgb, (exact_config.seed, 1, frame))
     np.testing.assert_array_equal(written, drive.image(frame), "the written frame is this rendering")
     w = exact_config.image_size[0]

@@ -16,7 +16,7 @@ import numpy as np
 
 from bevmod_core.geometry import invert
 from bevmod_synth.raycast import GROUND, NO_HIT, Kind, Primitives, cast, dot, groups, local_normals, rotate, solid
-from bevmod_synth.textures import ground_albedo, noise, solid_albedo
+from bevmod_synth.textures import Ground, noise, solid_albedo
 
 NEAR = 0.1  # m
 MAX_DISTANCE = 300.0  # m of ground the camera sees before the haze takes it
@@ -109,13 +109,12 @@ def render(
     camera: Camera,
     T_map_cam: np.ndarray,
     prims: Primitives,
-    ground: tuple,
+    ground: Ground,
     lighting: Lighting,
     seed: int,
     rays: Rays | None = None,
 ) -> CameraFrame:
-    """Ray-cast and shade one frame. ``ground`` is (road, crossing_s) for the ground texture."""
-    road, crossing_s = ground
+    """Ray-cast and shade one frame."""
     w, h = camera.size
     rays = rays or Rays.of(camera)
     R = T_map_cam[:3, :3]
@@ -135,8 +134,7 @@ def render(
         world = origin + t[idx, None] * flat_dirs[idx]
         points[idx] = world
         if label == GROUND:
-            s, d = road.to_road(world[:, 0], world[:, 1])
-            albedo, _ = ground_albedo(s, d, road.section, crossing_s, seed)
+            albedo, _ = ground.albedo(world[:, 0], world[:, 1], seed)
             rgb[idx] = albedo * ambient_ground
             continue
         Rp, cp = prims.rotation[label], prims.centre[label]

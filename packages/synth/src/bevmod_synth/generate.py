@@ -10,6 +10,8 @@ from __future__ import annotations
 import json
 import shutil
 import time
+from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -112,66 +114,81 @@ def _write_drive(
 ) -> DriveSummary:
     started = time.perf_counter()
     name = drive_name(number)
-    final = date_dir / name
-    tmp = date_dir / f".{name}.partial"
+    final, tmp = date_dir / name, date_dir / f".{name}.partial"
     if tmp.exists():
         shutil.rmtree(tmp)
     scene = build_scene(config.seed, number, config.frames)
-    F = scene.num_frames
-    folders = ["image_02/data", "oxts/data"]
-    folders += ["velodyne_points/data"] if config.write_velodyne else []
-    folders += ["flow"] if config.write_flow else []
-    for folder in folders:
-        (tmp / folder).mkdir(parents=True)
-
-    camera = Camera(calib.P_cam2(config.image_size), config.image_size)
-    rays = Rays.of(camera)
-    T_imu_cam = invert(calib.T_cam2_imu)
     T_velo_maps = T_velo_map(scene, calib.T_velo_imu)
-    velodyne = Velodyne(invert(calib.T_velo_imu))
-    crossing = scene.traffic.junction.s if scene.traffic.junction else None
-    vis = Visibility.empty(len(scene.tracks), F)
-    progress.start(name, name, F)
-    previous = None
-    for f in range(F):
-        prims = scene.prims_at(f)
-        T_map_cam = scene.T_map_imu[f] @ T_imu_cam
-        shot = render(camera, T_map_cam, prims, (scene.road, crossing), scene.lighting, scene.texture_seed, rays)
-        _write_png(tmp / "image_02" / "data" / f"{f:010d}.png", sensor_noise(shot.rgb, (config.seed, number, f)))
-        vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
-        if config.write_velodyne:
-            scan = velodyne.scan(
-                scene.T_map_imu[f], prims, (scene.road, crossing), scene.texture_seed, seed=(config.seed, number, f)
-            )
-            scan.astype(np.float32).tofile(tmp / "velodyne_points" / "data" / f"{f:010d}.bin")
-        if config.write_flow and previous is not None:
-            flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
-            write_flo(tmp / "flow" / f"{f:010d}.flo", flow)
-            write_valid(tmp / "flow" / f"{f:010d}_valid.png", valid)
-        previous = shot
-        progress.advance(name)
-
+    progress.start(name, name, scene.num_frames)
+    vis = _write_frames(tmp, scene, calib, T_velo_maps, config, number, progress.advance)
     noise_rng = np.random.default_rng(np.random.SeedSequence([config.seed, number, 2]))
     annotations = annotate(scene, T_velo_maps, vis, config.annotation_noise, noise_rng)
     write_tracklets(tmp / "tracklet_labels.xml", annotations)
     _write_oxts(tmp / "oxts", scene, np.random.default_rng(np.random.SeedSequence([config.seed, number, 1])))
-    stamps = "".join(format_timestamp_ns(ns) + "\n" for ns in scene.timestamps_ns)
-    (tmp / "image_02" / "timestamps.txt").write_text(stamps)
-    if config.write_velodyne:
-        half_sweep = 50_000_000  # ns: the sensor turns at 10 Hz; its timestamp is the sweep's middle
-        for suffix, shift in (("", 0), ("_start", -half_sweep), ("_end", half_sweep)):
-            text = "".join(format_timestamp_ns(ns + shift) + "\n" for ns in scene.timestamps_ns)
-            (tmp / "velodyne_points" / f"timestamps{suffix}.txt").write_text(text)
+    _write_timestamps(tmp, scene, config)
     truth = ground_truth(scene, annotations, config, name)
     (tmp / GROUND_TRUTH).write_text(json.dumps(truth, indent=1) + "\n")
     if final.exists():
         shutil.rmtree(final)
     tmp.rename(final)
-    counts: dict[str, int] = {}
-    for a in annotations:
-        counts[a.object_type] = counts.get(a.object_type, 0) + 1
+    counts = Counter(a.object_type for a in annotations)
     moving = sum(any(o["moving"]) for o in truth["objects"])
-    return DriveSummary(name, final, F, dict(sorted(counts.items())), moving, time.perf_counter() - started)
+    return DriveSummary(
+        name, final, scene.num_frames, dict(sorted(counts.items())), moving, time.perf_counter() - started
+    )
+
+
+def _write_frames(
+    folder: Path,
+    scene: DriveScene,
+    calib: Calibration,
+    T_velo_maps: np.ndarray,
+    config: SynthConfig,
+    number: int,
+    advance: Callable[[str], None],
+) -> Visibility:
+    """Render, scan and write every frame; return what camera 2 saw of each agent."""
+    subfolders = ["image_02/data", "oxts/data"]
+    if config.write_velodyne:
+        subfolders.append("velodyne_points/data")
+    if config.write_flow:
+        subfolders.append("flow")
+    for sub in subfolders:
+        (folder / sub).mkdir(parents=True)
+    camera = Camera(calib.P_cam2(config.image_size), config.image_size)
+    rays = Rays.of(camera)
+    T_imu_cam = invert(calib.T_cam2_imu)
+    velodyne = Velodyne(invert(calib.T_velo_imu))
+    vis = Visibility.empty(len(scene.tracks), scene.num_frames)
+    previous = None
+    for f in range(scene.num_frames):
+        prims = scene.prims_at(f)
+        T_map_cam = scene.T_map_imu[f] @ T_imu_cam
+        shot = render(camera, T_map_cam, prims, scene.ground, scene.lighting, scene.texture_seed, rays)
+        _write_png(folder / "image_02" / "data" / f"{f:010d}.png", sensor_noise(shot.rgb, (config.seed, number, f)))
+        vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
+        if config.write_velodyne:
+            scan = velodyne.scan(scene.T_map_imu[f], prims, scene.ground, scene.texture_seed, (config.seed, number, f))
+            scan.tofile(folder / "velodyne_points" / "data" / f"{f:010d}.bin")
+        if config.write_flow and previous is not None:
+            flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
+            write_flo(folder / "flow" / f"{f:010d}.flo", flow)
+            write_valid(folder / "flow" / f"{f:010d}_valid.png", valid)
+        previous = shot
+        advance(drive_name(number))
+    return vis
+
+
+def _write_timestamps(folder: Path, scene: DriveScene, config: SynthConfig) -> None:
+    """Every sensor of a frame shares its time; the Velodyne's sweep spans ±50 ms around it."""
+    lines = [format_timestamp_ns(ns) + "\n" for ns in scene.timestamps_ns]
+    (folder / "image_02" / "timestamps.txt").write_text("".join(lines))
+    (folder / "oxts" / "timestamps.txt").write_text("".join(lines))
+    if config.write_velodyne:
+        half_sweep = 50_000_000
+        for suffix, shift in (("", 0), ("_start", -half_sweep), ("_end", half_sweep)):
+            text = "".join(format_timestamp_ns(ns + shift) + "\n" for ns in scene.timestamps_ns)
+            (folder / "velodyne_points" / f"timestamps{suffix}.txt").write_text(text)
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
@@ -185,7 +202,6 @@ def _write_oxts(folder: Path, scene: DriveScene, rng: np.random.Generator) -> No
     packets = scene.ego.oxts_packets(scene.times, scene.geo, rng)
     for f, packet in enumerate(packets):
         (folder / "data" / f"{f:010d}.txt").write_text(format_packet(packet))
-    (folder / "timestamps.txt").write_text("".join(format_timestamp_ns(ns) + "\n" for ns in scene.timestamps_ns))
     (folder / "dataformat.txt").write_text(OXTS_DATAFORMAT)
 
 

@@ -14,6 +14,7 @@ from bevmod_synth.motion import Track
 from bevmod_synth.raycast import Primitives
 from bevmod_synth.road import Road, sample_road
 from bevmod_synth.scenery import sample_scenery
+from bevmod_synth.textures import Ground
 from bevmod_synth.traffic import EGO_START_S, Traffic, sample_traffic
 
 FRAME_PERIOD_S = 0.1  # OXTS and the sensors synchronised to it run at 10 Hz
@@ -49,6 +50,11 @@ class DriveScene:
             if np.hypot(x - ego_xy[0], y - ego_xy[1]) < _NEAR_M:
                 parts.append(agent.model.prims.placed(rot_z(yaw), np.array([x, y, 0.0]), owner=i))
         return Primitives.concat(parts)
+
+    @property
+    def ground(self) -> Ground:
+        junction = self.traffic.junction
+        return Ground(self.road, None if junction is None else junction.s)
 
     def T_map_object(self, agent: int, frame: int) -> np.ndarray:
         track = self.tracks[agent]

@@ -7,10 +7,12 @@ textured in road coordinates (s, d); solids in their own frame.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from bevmod_synth.objects import Material
-from bevmod_synth.road import CrossSection
+from bevmod_synth.road import CrossSection, Road
 
 # A fixed table of uniform values (PCG64 is the same on every platform), indexed by a lattice hash.
 _TABLE = np.random.default_rng(20110926).random(1 << 16)
@@ -56,6 +58,19 @@ KERB = np.array([0.62, 0.61, 0.58])
 PAVEMENT = np.array([0.56, 0.54, 0.51])
 GRASS = np.array([0.28, 0.38, 0.17])
 BIKE_LANE = np.array([0.50, 0.27, 0.24])
+
+
+@dataclass(frozen=True)
+class Ground:
+    """The road surface: the road's cross-section everywhere, and where its zebra crossing is (if any)."""
+
+    road: Road
+    crossing_s: float | None
+
+    def albedo(self, x: np.ndarray, y: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """RGB albedo and Velodyne reflectance of the ground at map points (x, y)."""
+        s, d = self.road.to_road(x, y)
+        return ground_albedo(s, d, self.road.section, self.crossing_s, seed)
 
 
 def ground_albedo(

@@ -14,7 +14,7 @@ import numpy as np
 
 from bevmod_synth.objects import REFLECTANCE, Material
 from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals, rotate
-from bevmod_synth.textures import ground_albedo
+from bevmod_synth.textures import Ground
 
 ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.8, 32)])
 AZIMUTH_STEP_DEG = 0.18
@@ -36,10 +36,9 @@ class Velodyne:
         self.dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
 
     def scan(
-        self, T_map_imu: np.ndarray, prims: Primitives, ground: tuple, texture_seed: int, seed: tuple
+        self, T_map_imu: np.ndarray, prims: Primitives, ground: Ground, texture_seed: int, seed: tuple
     ) -> np.ndarray:
         """(N, 4) float32 x, y, z, reflectance in the Velodyne frame."""
-        road, crossing_s = ground
         T_map_velo = T_map_imu @ self.T_imu_velo
         R, origin = T_map_velo[:3, :3], T_map_velo[:3, 3]
         dirs = rotate(self.dirs, R)
@@ -56,8 +55,7 @@ class Velodyne:
         reflect = np.empty(len(t_true))
         for label, idx in groups(prim):
             if label == GROUND:
-                s, d = road.to_road(points_map[idx, 0], points_map[idx, 1])
-                _, r = ground_albedo(s, d, road.section, crossing_s, texture_seed)
+                _, r = ground.albedo(points_map[idx, 0], points_map[idx, 1], texture_seed)
                 reflect[idx] = r * (0.4 + 0.6 * np.abs(map_dirs[idx, 2]))
                 continue
             Rp, cp = prims.rotation[label], prims.centre[label]
