@@ -247,9 +247,11 @@ def _clip_polygon_to_near(polygon: np.ndarray) -> np.ndarray:
 
 
 def sensor_noise(rgb: np.ndarray, seed: tuple[int, ...]) -> np.ndarray:
-    """The image as a camera records it: with about 1.2 grey levels of read noise, the same for the same seed."""
+    """The image as a camera records it: a little optical blur (which also tames the one-ray-per-pixel
+    aliasing) and about 1.2 grey levels of read noise, the same for the same seed."""
     rng = np.random.default_rng(np.random.SeedSequence(list(seed)))
-    noisy = rgb.astype(np.float32) + rng.normal(0.0, 1.2, rgb.shape).astype(np.float32)
+    soft = cv2.GaussianBlur(rgb.astype(np.float32), (3, 3), 0.5)
+    noisy = soft + rng.normal(0.0, 1.2, rgb.shape).astype(np.float32)
     return np.clip(np.round(noisy), 0, 255).astype(np.uint8)
 
 
