@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import fnmatch
+import os
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -496,7 +497,9 @@ def _speed(
     P = torch.from_numpy(scale_projection(camera.P, (camera.width, camera.height), size)).float().to(device)
     progress.log(f"timing {item.name} on {device_info(device)['name']}")
     result: dict[str, Any] = {
-        "model": model_speed(model, P, config.speed_batch_sizes, config.speed_warmup, config.speed_iterations)
+        # Other work on the machine slows the timings; the 1-minute load average says how much there was.
+        "load_average_1min": os.getloadavg()[0] if hasattr(os, "getloadavg") else None,
+        "model": model_speed(model, P, config.speed_batch_sizes, config.speed_warmup, config.speed_iterations),
     }
 
     # The pipeline: from decoded frames to the BEV decision, each frame with its predecessor (causal).
@@ -674,7 +677,9 @@ def _report(
                 "pipeline_definition": "the pipeline fps counts "
                 + ", ".join(PIPELINE_STAGES)
                 + " (flow from the previous frame, input tensors, network with sigmoid, IPM of a front-view head, "
-                "the decision on the host); reading a frame from the labels file is shown apart, not counted.",
+                "the decision on the host); reading a frame from the labels file is shown apart, not counted. "
+                "The load average (1 minute, when the timing began) says how busy the machine was: other work "
+                "slows the figures.",
             },
             "versions": versions(),
             "eval_config": config.to_dict(),

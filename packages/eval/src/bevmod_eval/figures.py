@@ -157,5 +157,6 @@ def pr_curves(curves: dict[str, dict[str, dict[str, Any]]], threshold: float) ->
         ax.set_ylabel("precision")
         ax.set_title(f"{cls} (dot: threshold {threshold:g})", fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        if ax.get_legend_handles_labels()[0]:  # no curve at all when the class has no positives anywhere
+            ax.legend(fontsize=7, loc="lower left")
     return figure

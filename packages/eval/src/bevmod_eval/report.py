@@ -256,6 +256,8 @@ def _speed_text(report: dict[str, Any]) -> str:
                 f"`{name}`",
                 *[f"{model[b]['ms_per_batch']:.1f} ms ({fps(model[b]['fps'])} fps)" for b in batches],
                 fps(pipeline["fps"]),
+                f"{pipeline['frames']} of {pipeline['drive']}",
+                "–" if result["speed"]["load_average_1min"] is None else f"{result['speed']['load_average_1min']:.1f}",
                 *[f"{stages[k]:.1f}" if k in stages else "–" for k in speed["stages"]],
             ]
         )
@@ -263,14 +265,17 @@ def _speed_text(report: dict[str, Any]) -> str:
         [
             f"On {report['meta']['device']['name']}. Model alone: random inputs of the input size, warm (after "
             f"{speed['warmup']} untimed runs), `torch.inference_mode`, {speed['iterations']} timed runs. Pipeline: one "
-            f"frame at a time over {speed['pipeline_frames']} consecutive frames, flow computed from the previous frame "
-            f"with the flow cache's backend and parameters; {speed['pipeline_definition']}",
+            f"frame at a time over up to {speed['pipeline_frames']} consecutive frames (after as many as "
+            f"{speed['warmup']} untimed ones), flow computed from the previous frame with the flow cache's backend and "
+            f"parameters; {speed['pipeline_definition']}",
             "",
             table(
                 [
                     "checkpoint",
                     *[f"model, batch {b}" for b in batches],
                     "pipeline fps",
+                    "frames timed",
+                    "load average",
                     *[f"{k} (ms/frame)" for k in speed["stages"]],
                 ],
                 rows,
