@@ -18,6 +18,7 @@ import argparse
 import os
 import platform
 import random
+import resource
 import tempfile
 import time
 from importlib.metadata import version
@@ -71,14 +72,22 @@ def synthetic_labels(folder: Path, drives: int, frames: int) -> Path:
 
 
 class Clock:
-    """Wall and CPU time of this process over a block (CPU time is what the shared machine does not blur)."""
+    """Wall time, and CPU time of this process and of its finished children, over a block
+    (CPU time is what other load on a shared machine does not blur)."""
 
     def __enter__(self) -> Clock:
-        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        self.wall, self.cpu, self.children = time.perf_counter(), time.process_time(), _children_cpu()
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.wall, self.cpu = time.perf_counter() - self.wall, time.process_time() - self.cpu
+        self.wall = time.perf_counter() - self.wall
+        self.cpu = time.process_time() - self.cpu
+        self.children = _children_cpu() - self.children
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def bare_opencv(labels: Path, config: FlowConfig) -> tuple[Clock, int, tuple[int, int]]:
@@ -166,7 +175,12 @@ def main() -> None:
             f"bevmod flow, 1 worker, 1 thread  : {pairs / one.wall:6.1f} frames/s, CPU {one_ms:6.1f} ms/frame"
             f" (overhead {one_ms - bare_ms:+.1f} ms = {one_ms / bare_ms - 1:+.0%}: decoding, writing, merging)"
         )
-        print(f"bevmod flow, {workers} workers (processes): {pairs / many.wall:6.1f} frames/s")
+        many_cpu = many.cpu + many.children
+        print(
+            f"bevmod flow, {workers} worker processes: {pairs / many.wall:6.1f} frames/s, CPU"
+            f" {1000 * many_cpu / pairs:6.1f} ms/frame (parent and workers; {many_cpu - one.cpu:+.1f} s in all against"
+            " 1 worker: starting the processes, moving the fields)"
+        )
         for shuffled in (False, True):
             read = cached_reads(folder / "many.h5", shuffled)
             order = "shuffled" if shuffled else "in order"

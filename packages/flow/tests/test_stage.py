@@ -102,7 +102,7 @@ def test_rerun_does_nothing(tmp_path):
 def test_changed_params_or_another_source_are_refused_unless_forced(tmp_path):
     out = tmp_path / "flow.h5"
     run(out)
-    changes = "gradient_descent_iterations 16 -> 25, preset tuned -> medium, variational_refinement_iterations 10 -> 5"
+    changes = "gradient_descent_iterations 40 -> 25, preset tuned -> medium"
     with pytest.raises(StaleArtifactError, match=rf"other settings \({changes}\).*--force"):
         run(out, config=FlowConfig(preset="medium"))
     with pytest.raises(StaleArtifactError, match=r"scale 1.0 -> 0.5"):

@@ -34,9 +34,9 @@ from bevmod_core.provenance import make_provenance
 
 LAYOUT = "bevmod.flow_cache/1"
 FLOW_DTYPE = np.float16
-# No filter, chosen with benchmarks/bench_flow.py (packages/flow/README.md): on 1242x375 fields,
-# shuffle+gzip 4 stores 61 % of the bytes but costs 7.4 ms of CPU per read instead of 1.3 ms and
-# 34 ms per write, and shuffle+lzf (69 %) reads as slowly; the cache is read every epoch.
+# No filter, chosen with benchmarks/bench_flow.py (table in packages/flow/README.md): on 1242x375
+# fields, shuffle+gzip 4 stores 57 % of the bytes but costs 8 ms of CPU per read instead of 1.6 ms
+# (and 27 ms per write); shuffle+lzf stores 64 % and reads as slowly. The cache is read every epoch.
 CHUNK_FILTERS: dict[str, Any] = {}
 
 

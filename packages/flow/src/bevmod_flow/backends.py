@@ -47,10 +47,11 @@ class DISFlow:
     """OpenCV's Dense Inverse Search (Kroeger et al., ECCV 2016): patch matching over a pyramid, then variational refinement.
 
     ``ultrafast``, ``fast`` and ``medium`` are OpenCV's own presets, written
-    out. ``tuned`` is medium with twice the variational refinement and fewer
-    gradient-descent steps, chosen on synthetic drives (the table in the
-    README, ``benchmarks/bench_flow_quality.py``): lower error than medium on
-    driving scenes, equal on Middlebury, for about a quarter more time.
+    out. ``tuned`` is medium with 40 instead of 25 gradient-descent steps per
+    patch, which the large displacements of driving need: chosen on synthetic
+    drives (``benchmarks/bench_flow_quality.py``, the table in the README), it
+    lowers the error there for about a tenth more time and keeps medium's on
+    Middlebury.
     """
 
     name = "dis"
@@ -80,8 +81,8 @@ class DISFlow:
             "finest_scale": 1,
             "patch_size": 8,
             "patch_stride": 3,
-            "gradient_descent_iterations": 16,
-            "variational_refinement_iterations": 10,
+            "gradient_descent_iterations": 40,
+            "variational_refinement_iterations": 5,
         },
     }
     DEFAULT_PRESET = "tuned"
