@@ -20,7 +20,7 @@ def _rubberwhale(flow_sample):
 
 
 def test_default_backend_on_rubberwhale(flow_sample):
-    # DIS tuned measures 0.225 px (fast 0.440, zero flow 1.256); the bound leaves room for OpenCV versions.
+    # DIS tuned measures 0.226 px (fast 0.440, zero flow 1.256); the bound leaves room for OpenCV versions.
     (prev, nxt), truth = _rubberwhale(flow_sample)
     assert endpoint_error(compute_flow(prev, nxt), truth) < 0.35
 
