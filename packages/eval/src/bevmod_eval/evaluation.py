@@ -133,6 +133,32 @@ class Evaluated:
         return f"{motion}, {view}"
 
 
+@dataclass(frozen=True)
+class Scope:
+    """What every step of one evaluation shares: the open inputs, the checkpoints, the frames and how to score them."""
+
+    labels: LabelsReader
+    flow: FlowCacheReader
+    evaluated: list[Evaluated]
+    samples: list[Sample]
+    selection: str  # how the frames were chosen, in words
+    grid: BEVGrid  # the checkpoints' grid, on which everything is scored
+    resample: GridResampler  # labels' grid -> the checkpoints' grid
+    class_values: dict[str, int]  # scored class name -> class-layer value
+    device: torch.device
+    config: EvalConfig
+    provenance: dict[str, Any]
+
+    def ground_truth(self, drive: str, frame: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(moving, static, class layer) of the scored classes on the checkpoints' grid."""
+        bev = self.labels.bev(drive, frame)
+        scored = np.isin(bev.class_id, list(self.class_values.values()))
+        class_layer = np.zeros(self.grid.shape, np.uint8)
+        for value in self.class_values.values():
+            class_layer[self.resample(bev.class_id == value)] = value
+        return self.resample(bev.moving & scored), self.resample(bev.static & scored), class_layer
+
+
 def evaluate(
     checkpoints: Sequence[str | Path],
     labels_path: str | Path,
@@ -158,7 +184,6 @@ def evaluate(
             item.prepare(labels, flow, samples)
             if item.train_config.classes != config.classes:
                 item.notes.append(f"trained on classes {item.train_config.classes!r}, scored on {config.classes!r}")
-        resample = GridResampler(labels.grid, grid)
         provenance = make_provenance(
             "eval",
             config.to_dict(),
@@ -168,30 +193,16 @@ def evaluate(
                 "checkpoints": {item.name: sha256_file(item.path) for item in evaluated},
             },
         )
-        _forget_earlier_report(out_dir)
-        scores = _score(labels, samples, evaluated, grid, resample, class_values, out_dir, provenance, config, progress)
-        shown = {
-            item.name: _shown_frames(labels, samples, item, scores[item.name], resample, class_values, config)
-            for item in evaluated
-        }
-        speed = {item.name: _speed(labels, flow, samples, item, device, config, progress) for item in evaluated}
-        figures = _write_figures(out_dir, grid, evaluated, scores, shown, config)
-        report = _report(
-            labels,
-            flow,
-            evaluated,
-            grid,
-            samples,
-            selection,
-            class_values,
-            scores,
-            shown,
-            speed,
-            figures,
-            device,
-            provenance,
-            config,
+        resample = GridResampler(labels.grid, grid)
+        scope = Scope(
+            labels, flow, evaluated, samples, selection, grid, resample, class_values, device, config, provenance
         )
+        _forget_earlier_report(out_dir)
+        scores = _score(scope, out_dir, progress)
+        shown = {item.name: _shown_frames(scope, item, scores[item.name]) for item in evaluated}
+        speed = {item.name: _speed(scope, item, progress) for item in evaluated}
+        figures = _write_figures(scope, out_dir, scores, shown)
+        report = _report(scope, scores, shown, speed, figures)
     write_report(out_dir, report)
     return report
 
@@ -339,18 +350,6 @@ def _class_values(labels: LabelsReader, config: EvalConfig) -> dict[str, int]:
 # ---------------------------------------------------------------------------- the scoring pass
 
 
-def ground_truth(
-    labels: LabelsReader, sample: Sample, resample: GridResampler, class_values: dict[str, int]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(moving, static, class layer) of the scored classes on the model's grid."""
-    bev = labels.bev(sample.drive, sample.frame)
-    scored = np.isin(bev.class_id, list(class_values.values()))
-    class_layer = np.zeros(resample.target.shape, np.uint8)
-    for value in class_values.values():
-        class_layer[resample(bev.class_id == value)] = value
-    return resample(bev.moving & scored), resample(bev.static & scored), class_layer
-
-
 @torch.inference_mode()
 def forward(item: Evaluated, batch: dict[str, torch.Tensor], device: torch.device) -> torch.Tensor:
     """The network's probabilities (B, 2, ...) on ``device``: on the BEV grid, or the image plane for head "front"."""
@@ -376,49 +375,31 @@ def predict(item: Evaluated, batch: dict[str, torch.Tensor], device: torch.devic
     return result
 
 
-def _score(
-    labels: LabelsReader,
-    samples: list[Sample],
-    evaluated: list[Evaluated],
-    grid: BEVGrid,
-    resample: GridResampler,
-    class_values: dict[str, int],
-    out_dir: Path,
-    provenance: dict[str, Any],
-    config: EvalConfig,
-    progress: Progress,
-) -> dict[str, BevMetrics]:
+def _score(scope: Scope, out_dir: Path, progress: Progress) -> dict[str, BevMetrics]:
     """Every checkpoint on every frame, in the labels' order; predictions.mcap written on the way."""
+    config = scope.config
     scores = {
-        item.name: BevMetrics(grid, class_values, config.threshold, config.range_step, config.pr_bins)
-        for item in evaluated
+        item.name: BevMetrics(scope.grid, scope.class_values, config.threshold, config.range_step, config.pr_bins)
+        for item in scope.evaluated
     }
-    loaders = [DataLoader(item.dataset, batch_size=config.batch_size, num_workers=config.workers) for item in evaluated]
-    times = {(k.drive, k.frame): k.timestamp_ns for k in labels.frames}
-    progress.start("score", f"scoring {len(evaluated)} checkpoint(s)", len(samples))
-    with _predictions_file(out_dir, grid, provenance, config.predictions) as writer:
+    loaders = [DataLoader(item.dataset, config.batch_size, num_workers=config.workers) for item in scope.evaluated]
+    times = {(k.drive, k.frame): k.timestamp_ns for k in scope.labels.frames}
+    progress.start("score", f"scoring {len(scope.evaluated)} checkpoint(s)", len(scope.samples))
+    with _predictions_file(out_dir, scope.grid, scope.provenance, config.predictions) as writer:
         start = 0
         for batches in zip(*loaders, strict=True):
-            chunk = samples[start : start + len(batches[0]["rgb"])]
+            chunk = scope.samples[start : start + len(batches[0]["rgb"])]
             start += len(chunk)
-            truths = [ground_truth(labels, s, resample, class_values) for s in chunk]
-            for item, batch in zip(evaluated, batches, strict=True):
-                prob = predict(item, batch, next(item.checkpoint.model.parameters()).device)
+            truths = [scope.ground_truth(s.drive, s.frame) for s in chunk]
+            for item, batch in zip(scope.evaluated, batches, strict=True):
+                prob = predict(item, batch, scope.device)
                 for i, (sample, (moving, static, class_layer)) in enumerate(zip(chunk, truths, strict=True)):
                     key = (sample.drive, sample.frame)
-                    scores[item.name].add(key, prob["bev"][i, 0], prob["bev"][i, 1], moving, static, class_layer)
+                    moving_prob, static_prob = prob["bev"][i]
+                    scores[item.name].add(key, moving_prob, static_prob, moving, static, class_layer)
                     if writer is not None:
                         front = (prob["front"][i, 0], prob["front"][i, 1]) if "front" in prob else None
-                        writer.add_frame(
-                            item.name,
-                            sample.drive,
-                            sample.frame,
-                            times[key],
-                            prob["bev"][i, 0],
-                            prob["bev"][i, 1],
-                            config.threshold,
-                            front,
-                        )
+                        writer.add_frame(item.name, *key, times[key], moving_prob, static_prob, config.threshold, front)
             if writer is not None:
                 for sample, (moving, static, _) in zip(chunk, truths, strict=True):
                     writer.add_labels(sample.drive, sample.frame, times[(sample.drive, sample.frame)], moving, static)
@@ -441,55 +422,28 @@ def _predictions_file(
 # ---------------------------------------------------------------------------- shown frames, speed, figures
 
 
-def _shown_frames(
-    labels: LabelsReader,
-    samples: list[Sample],
-    item: Evaluated,
-    metrics: BevMetrics,
-    resample: GridResampler,
-    class_values: dict[str, int],
-    config: EvalConfig,
-) -> list[ShownFrame]:
+def _shown_frames(scope: Scope, item: Evaluated, metrics: BevMetrics) -> list[ShownFrame]:
     """The hard and good frames of this checkpoint, predicted again (cheaper than keeping every prediction)."""
-    dataset = item.dataset
-    number = {(s.drive, s.frame): i for i, s in enumerate(samples)}
+    config = scope.config
+    number = {(s.drive, s.frame): i for i, s in enumerate(scope.samples)}
     chosen = choose_frames(metrics.frames, config.shown_good, config.shown_hard, config.shown_min_gap)
     if not chosen:
         return []
-    items = [dataset[number[result.key]] for _, result in chosen]
-    batch = {key: torch.stack([x[key] for x in items]) for key in items[0]}
-    prob = predict(item, batch, next(item.checkpoint.model.parameters()).device)["bev"]
+    inputs = [item.dataset[number[result.key]] for _, result in chosen]
+    batch = {key: torch.stack([x[key] for x in inputs]) for key in inputs[0]}
+    decisions = predict(item, batch, scope.device)["bev"] >= config.threshold
     shown = []
-    for (kind, result), p in zip(chosen, prob, strict=True):
+    for (kind, result), (moving, static) in zip(chosen, decisions, strict=True):
         drive, frame = result.key
-        moving, static, _ = ground_truth(labels, Sample(drive, frame), resample, class_values)
-        image = labels.image(drive, frame)
-        shown.append(
-            ShownFrame(
-                kind,
-                drive,
-                frame,
-                result.moving_iou,
-                image,
-                p[0] >= config.threshold,
-                p[1] >= config.threshold,
-                moving,
-                static,
-            )
-        )
+        gt_moving, gt_static, _ = scope.ground_truth(drive, frame)
+        image = scope.labels.image(drive, frame)
+        shown.append(ShownFrame(kind, drive, frame, result.moving_iou, image, moving, static, gt_moving, gt_static))
     return shown
 
 
-def _speed(
-    labels: LabelsReader,
-    flow: FlowCacheReader,
-    samples: list[Sample],
-    item: Evaluated,
-    device: torch.device,
-    config: EvalConfig,
-    progress: Progress,
-) -> dict[str, Any]:
+def _speed(scope: Scope, item: Evaluated, progress: Progress) -> dict[str, Any]:
     """The network alone at each batch size, and the causal pipeline frame by frame on one drive."""
+    labels, samples, device, config = scope.labels, scope.samples, scope.device, scope.config
     model = item.checkpoint.model
     size = model.config.input_size
     drive = samples[0].drive
@@ -503,7 +457,7 @@ def _speed(
     }
 
     # The pipeline: from decoded frames to the BEV decision, each frame with its predecessor (causal).
-    flow_config = _flow_config(flow)
+    flow_config = _flow_config(scope.flow)
     backend = flow_config.make_backend() if model.config.motion == "flow" else None
     frames = _consecutive_frames(samples, drive, config.speed_warmup + config.pipeline_frames)
     warmup = min(config.speed_warmup, len(frames) - 2)  # at least one timed frame
@@ -557,12 +511,7 @@ def _flow_config(flow: FlowCacheReader) -> FlowConfig:
 
 
 def _write_figures(
-    out_dir: Path,
-    grid: BEVGrid,
-    evaluated: list[Evaluated],
-    scores: dict[str, BevMetrics],
-    shown: dict[str, list[ShownFrame]],
-    config: EvalConfig,
+    scope: Scope, out_dir: Path, scores: dict[str, BevMetrics], shown: dict[str, list[ShownFrame]]
 ) -> dict[str, Any]:
     """The PNGs, by paths relative to ``out_dir``."""
     summaries = {name: metrics.summary() for name, metrics in scores.items()}
@@ -579,12 +528,13 @@ def _write_figures(
         out_dir / figures["per_range"],
     )
     save_png(
-        pr_curves({n: s["pr_curves"] for n, s in summaries.items()}, config.threshold), out_dir / figures["pr_curves"]
+        pr_curves({n: s["pr_curves"] for n, s in summaries.items()}, scope.config.threshold),
+        out_dir / figures["pr_curves"],
     )
-    for item in evaluated:
+    for item in scope.evaluated:
         if shown[item.name]:
             path = f"figures/qualitative_{item.name}.png"
-            save_png(qualitative_grid(shown[item.name], grid, f"{item.name}: {item.variant}"), out_dir / path)
+            save_png(qualitative_grid(shown[item.name], scope.grid, f"{item.name}: {item.variant}"), out_dir / path)
             figures["qualitative"][item.name] = path
     return figures
 
@@ -593,26 +543,24 @@ def _write_figures(
 
 
 def _report(
-    labels: LabelsReader,
-    flow: FlowCacheReader,
-    evaluated: list[Evaluated],
-    grid: BEVGrid,
-    samples: list[Sample],
-    selection: str,
-    class_values: dict[str, int],
+    scope: Scope,
     scores: dict[str, BevMetrics],
     shown: dict[str, list[ShownFrame]],
     speed: dict[str, dict[str, Any]],
     figures: dict[str, Any],
-    device: torch.device,
-    provenance: dict[str, Any],
-    config: EvalConfig,
 ) -> dict[str, Any]:
+    labels, flow, evaluated, config, provenance = (
+        scope.labels,
+        scope.flow,
+        scope.evaluated,
+        scope.config,
+        scope.provenance,
+    )
     summaries = {name: metrics.summary() for name, metrics in scores.items()}
     conventions = next(iter(scores.values())).conventions()
     conventions.update(
         shown_frames_min_gap=config.shown_min_gap,
-        ground_truth=f"the labels' BEV layers of the scored classes ({', '.join(class_values)}), moved onto the "
+        ground_truth=f"the labels' BEV layers of the scored classes ({', '.join(scope.class_values)}), moved onto the "
         "model's grid by majority of area (bevmod_train.transforms.GridResampler)",
         ipm="head 'front': sigmoid probabilities in the image plane projected onto the road plane "
         "(bevmod_model.ipm.warp_to_bev, bilinear) with the checkpoint's camera height and pitch, then thresholded",
@@ -661,13 +609,17 @@ def _report(
                 "params": flow.config["params"],
                 "scale": flow.scale,
             },
-            "grid": grid.to_dict(),
+            "grid": scope.grid.to_dict(),
             "labels_grid": labels.grid.to_dict(),
-            "frames": {"evaluated": len(samples), "drives": sorted({s.drive for s in samples}), "selection": selection},
-            "classes_scored": class_values,
+            "frames": {
+                "evaluated": len(scope.samples),
+                "drives": sorted({s.drive for s in scope.samples}),
+                "selection": scope.selection,
+            },
+            "classes_scored": scope.class_values,
             "conventions": conventions,
             "headline": {"metric": HEADLINE, "why": HEADLINE_WHY},
-            "device": device_info(device),
+            "device": device_info(scope.device),
             "speed": {
                 "batch_sizes": [str(b) for b in config.speed_batch_sizes],
                 "warmup": config.speed_warmup,
