@@ -29,12 +29,16 @@ SHARED = Path(os.environ.get("BEVMOD_SHARED", Path(__file__).resolve().parent.pa
 Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # prev RGB, next RGB, ground-truth flow
 
 
+def _read(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise FileNotFoundError(path)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if flags == cv2.IMREAD_COLOR else image
+
+
 def rubberwhale() -> Pair:
     folder = SHARED / "flow-sample" / "middlebury"
-    prev, nxt = (
-        cv2.cvtColor(cv2.imread(str(folder / "other-data" / "RubberWhale" / name)), cv2.COLOR_BGR2RGB)
-        for name in ("frame10.png", "frame11.png")
-    )
+    prev, nxt = (_read(folder / "other-data" / "RubberWhale" / name) for name in ("frame10.png", "frame11.png"))
     return prev, nxt, read_flo(folder / "other-gt-flow" / "RubberWhale" / "flow10.flo")
 
 
@@ -47,12 +51,9 @@ def synthetic_pairs(folder: Path, drives: int, frames: int) -> list[Pair]:
     for drive in summary.drives:
         for truth_path in sorted((drive.path / "flow").glob("*.flo")):
             frame = int(truth_path.stem)
-            prev, nxt = (
-                cv2.cvtColor(cv2.imread(str(drive.path / "image_02" / "data" / f"{f:010d}.png")), cv2.COLOR_BGR2RGB)
-                for f in (frame - 1, frame)
-            )
+            prev, nxt = (_read(drive.path / "image_02" / "data" / f"{f:010d}.png") for f in (frame - 1, frame))
             truth = read_flo(truth_path)
-            valid = cv2.imread(str(truth_path.with_name(f"{frame:010d}_valid.png")), cv2.IMREAD_GRAYSCALE) > 0
+            valid = _read(truth_path.with_name(f"{frame:010d}_valid.png"), cv2.IMREAD_GRAYSCALE) > 0
             truth[~valid] = np.nan
             pairs.append((prev, nxt, truth))
     return pairs
