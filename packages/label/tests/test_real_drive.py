@@ -11,6 +11,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from bevmod_core.geometry import invert
 from bevmod_core.kitti import find_drives
 from bevmod_core.labels import (
     FRAME_LABELS_SCHEMA,
@@ -142,3 +143,14 @@ def test_masks_and_statistics_agree_with_the_records(labelled_sample):
     assert all(table[c]["moving"] == counted[(c, True)] and table[c]["static"] == counted[(c, False)] for c in table)
     assert table["Car"] == {"static": counted[("Car", False)], "moving": 0, "total": counted[("Car", False)]}
     assert table["Cyclist"]["moving"] > 0
+
+
+def test_the_camera_pose_of_every_frame_is_the_drives_own(labelled_sample, kitti_sample):
+    """`T_world_camera` from the /tf messages equals OXTS and calibration composed directly."""
+    drive = find_drives(kitti_sample)[0]
+    T_imu_cam2 = invert(drive.calibration.T_cam2_imu)
+    with LabelsReader(labelled_sample) as labels:
+        for frame in (0, 57, 107):
+            expected = drive.T_world_imu[frame] @ T_imu_cam2
+            # 1e-6: KITTI's calibration rotations are orthonormal to ~1e-7 only, a quaternion makes them exact
+            np.testing.assert_allclose(labels.T_world_camera(drive.name, frame), expected, atol=1e-6)

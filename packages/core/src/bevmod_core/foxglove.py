@@ -64,6 +64,26 @@ def quaternion(R: np.ndarray) -> Quaternion:
     return Quaternion(w=w, x=x, y=y, z=z)
 
 
+def rotation_matrix(q: Quaternion) -> np.ndarray:
+    """Inverse of `quaternion`: the 3x3 rotation of a unit quaternion."""
+    w, x, y, z = q.w, q.x, q.y, q.z
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def transform_matrix(transform: FrameTransform) -> np.ndarray:
+    """A FrameTransform as the 4x4 ``T_parent_child``."""
+    T = np.eye(4)
+    T[:3, :3] = rotation_matrix(transform.rotation)
+    T[:3, 3] = (transform.translation.x, transform.translation.y, transform.translation.z)
+    return T
+
+
 def pose(T: np.ndarray) -> Pose:
     """A 4x4 rigid transform as a Foxglove pose."""
     x, y, z = (float(v) for v in T[:3, 3])

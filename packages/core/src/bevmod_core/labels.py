@@ -194,6 +194,19 @@ class LabelsReader:
             raise InputError(f"{drive} frame {frame}: front-view map is not a readable PNG", self.path)
         return label
 
+    def T_world_camera(self, drive: str, frame: int) -> np.ndarray:
+        """Camera 2's pose in the drive's world frame (the IMU at frame 0), from the frame's ``/tf`` message."""
+        from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+        from bevmod_core.foxglove import transform_matrix
+
+        message = FrameTransforms.FromString(self._payload(drive, TOPIC_TF, frame))
+        T = {(t.parent_frame_id, t.child_frame_id): transform_matrix(t) for t in message.transforms}
+        chain = [(FRAME_WORLD, FRAME_IMU), (FRAME_IMU, FRAME_VELODYNE), (FRAME_VELODYNE, FRAME_CAMERA)]
+        if any(link not in T for link in chain):
+            raise InputError(f"{drive} frame {frame}: /tf lacks world -> camera transforms", self.path)
+        return T[chain[0]] @ T[chain[1]] @ T[chain[2]]
+
     def camera(self, drive: str) -> CameraInfo:
         try:
             cam = self.dataset["drives"][drive]["camera"]
@@ -241,7 +254,7 @@ class LabelsReader:
         channel_of = {
             cid: (ch.metadata.get(CHANNEL_DRIVE_KEY, ""), ch.topic)
             for cid, ch in summary.channels.items()
-            if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS)
+            if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS, TOPIC_TF)
         }
         self._chunks = [
             _ChunkPlace(ci.chunk_start_offset, ci.chunk_length, ci.compression, ci.uncompressed_size)

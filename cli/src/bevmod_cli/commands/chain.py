@@ -1,0 +1,101 @@
+"""`bevmod demo` and `bevmod reproduce`: the whole chain on synthetic drives, in one command."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
+from rich.table import Table
+
+from bevmod_cli.ui import RichProgress, out
+from bevmod_synth import parse_size
+
+
+def demo(
+    out_dir: Annotated[
+        Path, typer.Argument(help="Folder for every artifact (new, or a demo folder to continue).")
+    ] = Path("demo"),
+    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+) -> None:
+    """Synthetic drives -> labels -> flow -> train (end-to-end BEV and front view + IPM) -> eval; print the comparison."""
+    _run(out_dir, dataclasses.replace(DEMO, device=device), "demo")
+
+
+def reproduce(
+    out_dir: Annotated[Path, typer.Argument(help="Folder for the study (new, or one to continue).")] = Path(
+        "reproduction"
+    ),
+    drives: Annotated[
+        int, typer.Option("--drives", help="Synthetic drives; the last quarter is held out.")
+    ] = REPRODUCTION.drives,
+    frames: Annotated[int, typer.Option("--frames", help="Frames per drive (10 Hz).")] = REPRODUCTION.frames,
+    size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT (KITTI: 1242x375).")] = "x".join(
+        map(str, REPRODUCTION.image_size)
+    ),
+    preset: Annotated[
+        str, typer.Option("--preset", help="Training preset: tiny (CPU) or paper (the paper's, a GPU).")
+    ] = REPRODUCTION.preset,
+    epochs: Annotated[
+        int | None, typer.Option("--epochs", help="Epochs per run (default: 10 for tiny, the preset's otherwise).")
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+) -> None:
+    """The paper's comparisons (Table 2, Table 3) on a synthetic benchmark with held-out drives.
+
+    Trains RGB+flow and RGB+RGB(prev) end-to-end BEV, RGB+flow front view + IPM,
+    and the geometric view transform (flat-ground IPM of features), then scores
+    all on the same held-out frames. Scale it to the paper's settings on a GPU
+    with --preset paper --size 1242x375 and more drives.
+    """
+    config = dataclasses.replace(
+        REPRODUCTION,
+        drives=drives,
+        val_drives=max(1, drives // 4),
+        frames=frames,
+        image_size=parse_size(size),
+        preset=preset,
+        epochs=epochs if epochs is not None else (REPRODUCTION.epochs if preset == "tiny" else None),
+        device=device,
+    )
+    _run(out_dir, config, "reproduce")
+
+
+def _run(out_dir: Path, config: ChainConfig, what: str) -> None:
+    started = time.perf_counter()
+    with RichProgress() as progress:
+        result = run_chain(out_dir, config, progress)
+    minutes = (time.perf_counter() - started) / 60
+    for step in result.steps:
+        out.print(step, highlight=False, markup=False)
+    table = Table(title=f"{what}: held-out drives {', '.join(config.held_out)} ({minutes:.1f} min)")
+    for column in (
+        "run",
+        "variant",
+        "mIoU (moving, static)",
+        "moving IoU",
+        "static IoU",
+        "fps (model, b=1)",
+        "fps (pipeline)",
+    ):
+        table.add_column(column)
+    for row in result.report["comparison"]:
+        fps_model = row["fps_model"].get("1") or row["fps_model"].get(1)
+        table.add_row(
+            row["name"],
+            row["variant"],
+            _pct(row["mean_iou_moving_static"]),
+            _pct(row["moving_iou"]),
+            _pct(row["static_iou"]),
+            "n/a" if fps_model is None else f"{fps_model:.1f}",
+            "n/a" if row["fps_pipeline"] is None else f"{row['fps_pipeline']:.1f}",
+        )
+    out.print(table)
+    out.print(f"every artifact is in {out_dir}; {out_dir / 'INDEX.md'} says what each file is and how to open it")
+
+
+def _pct(value: float | None) -> str:
+    return "n/a" if value is None else f"{100 * value:.1f}"

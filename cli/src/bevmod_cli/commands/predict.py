@@ -1,0 +1,31 @@
+"""`bevmod predict CHECKPOINT INPUT --out DIR`: predictions and moving objects for new drives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from bevmod_pipeline import predict as run_predict
+
+from bevmod_cli.ui import RichProgress, out
+
+
+def predict(
+    checkpoint: Annotated[Path, typer.Argument(help="A checkpoint (.pt) from `bevmod train`.")],
+    source: Annotated[Path, typer.Argument(help="A KITTI raw root or drive folder, or a labels MCAP.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder for predictions.mcap and objects.jsonl.")],
+    drives: Annotated[str, typer.Option("--drives", help="Glob on drive names.")] = "*",
+    threshold: Annotated[float, typer.Option("--threshold", help="On the moving probability.")] = 0.5,
+    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+) -> None:
+    """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
+    with RichProgress() as progress:
+        summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
+                              progress=progress)  # fmt: skip
+    out.print(
+        f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
+        f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "
+        f"frames/s on {summary.device} ({summary.skipped} first frames without a predecessor skipped)",
+        highlight=False,
+    )

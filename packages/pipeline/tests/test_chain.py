@@ -1,0 +1,89 @@
+"""The chain on a few tiny synthetic drives, continued and refused as promised; predictions on its outputs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from bevmod_core.errors import InputError, StaleArtifactError
+from bevmod_core.labels import LabelsReader
+from bevmod_pipeline import ChainConfig, predict, run_chain
+
+TINY = ChainConfig(drives=3, val_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4, workers=0,
+                   speed_iterations=1)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    return run_chain(tmp_path_factory.mktemp("chain") / "out", TINY)
+
+
+def test_every_artifact_is_there(chain):
+    out = chain.out_dir
+    for name in ("chain.json", "INDEX.md", "labels.mcap", "flow.h5", "report/report.md", "report/report.json",
+                 "report/predictions.mcap", "runs/flow/best.pt", "runs/front/best.pt"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert len(list((out / "kitti" / "2011_09_26").glob("*_sync"))) == 3
+    assert [row["name"] for row in chain.report["comparison"]] == ["flow-best", "front-best"]
+    assert chain.report["meta"]["frames"]["drives"] == ["2011_09_26_drive_0003_sync"]  # the held-out drive only
+    index = (out / "INDEX.md").read_text()
+    assert "runs/front/" in index and "Foxglove" in index
+
+
+def test_a_rerun_continues_and_keeps_what_is_done(chain):
+    before = {p: p.stat().st_mtime_ns for p in (chain.labels, chain.runs["flow"] / "best.pt")}
+    again = run_chain(chain.out_dir, TINY)
+    assert again.steps[0].startswith("synth: kept") and again.steps[1].startswith("label: kept")
+    assert "0 fields computed" in again.steps[2]
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+
+
+def test_another_configuration_is_refused(chain):
+    with pytest.raises(StaleArtifactError, match="changed: frames"):
+        run_chain(chain.out_dir, ChainConfig(**{**TINY.to_dict(), "frames": 9}))
+
+
+def test_a_foreign_folder_is_refused(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(StaleArtifactError, match="not a bevmod chain folder"):
+        run_chain(tmp_path, TINY)
+
+
+def _objects(path: Path) -> list[dict]:
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_predict_on_a_raw_drive(chain, tmp_path):
+    drive = chain.out_dir / "kitti" / "2011_09_26" / "2011_09_26_drive_0003_sync"
+    summary = predict(chain.runs["flow"] / "best.pt", drive, tmp_path)
+    assert summary.frames == TINY.frames - 1 and summary.skipped == 1  # frame 0 has no predecessor
+    records = _objects(tmp_path / "objects.jsonl")
+    assert [r["frame"] for r in records] == list(range(1, TINY.frames))
+    assert all(r["velocity_frame"] == "camera_02, ego motion removed" for r in records)
+    with open(tmp_path / "predictions.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = {channel.topic for _, channel, _, _ in reader.iter_decoded_messages()}
+    assert topics and all(t.startswith("/") for t in topics)
+
+
+def test_predict_on_a_labels_mcap_with_a_front_view_checkpoint(chain, tmp_path):
+    summary = predict(chain.runs["front"] / "best.pt", chain.labels, tmp_path, drives="*_0003_*")
+    assert summary.drives == 1 and summary.frames == TINY.frames - 1
+    with LabelsReader(chain.labels) as labels:
+        stamps = {k.frame: k.timestamp_ns for k in labels.frames if k.drive.endswith("0003_sync")}
+    assert {r["frame"]: r["timestamp_ns"] for r in _objects(tmp_path / "objects.jsonl")} == {
+        f: stamps[f] for f in range(1, TINY.frames)
+    }
+    with open(tmp_path / "predictions.mcap", "rb") as f:
+        topics = {ch.topic for ch in make_reader(f).get_summary().channels.values()}
+    assert any("label" in t for t in topics)  # ground truth beside the predictions
+
+
+def test_predict_refuses_what_it_cannot_read(chain, tmp_path):
+    with pytest.raises(InputError):
+        predict(chain.runs["flow"] / "best.pt", tmp_path / "nowhere", tmp_path / "out")
+    assert not (tmp_path / "out" / "predictions.mcap").exists()
