@@ -99,3 +99,10 @@ def typecheck(session: nox.Session) -> None:
     session.install("mypy>=1.10")
     sources = [str((f / "src").relative_to(ROOT)) for f in members().values()]
     session.run("mypy", *sources, *session.posargs)
+
+
+@nox.session(default=False)
+def reproduce(session: nox.Session) -> None:
+    """The reproduction study (about an hour on 2 CPU cores): `bevmod reproduce reproduction/`; options pass through."""
+    install(session, members()["bevmod"])
+    session.run("bevmod", "reproduce", *(session.posargs or ["reproduction"]))

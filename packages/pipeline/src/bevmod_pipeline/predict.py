@@ -81,6 +81,8 @@ def predict(
     if not 0 < threshold < 1:
         raise ConfigError(f"threshold must be in (0, 1), got {threshold}")
     progress, source, out_dir = progress or NullProgress(), Path(source), Path(out_dir)
+    if not source.exists():
+        raise InputError("does not exist (expected a KITTI raw root or drive folder, or a labels MCAP)", source)
     torch_device = torch.device(
         "cuda" if device == "auto" and torch.cuda.is_available() else "cpu" if device == "auto" else device
     )
@@ -148,7 +150,8 @@ def _flow_config(checkpoint: Checkpoint, progress: Progress) -> FlowConfig | Non
         params = dict(cached["params"])  # a backend's params name its preset beside the values that decide the field
         return FlowConfig(backend=cached["backend"], preset=params.pop("preset", None), params=params,
                           scale=cached["scale"])  # fmt: skip
-    progress.log(f"the flow cache the checkpoint trained on ({path}) is gone: flow with bevmod_flow's default settings")
+    why = f"the flow cache it trained on ({path}) is gone" if path else "the checkpoint names no flow cache"
+    progress.log(f"{why}: flow with bevmod_flow's default settings")
     return FlowConfig()
 
 
