@@ -524,6 +524,7 @@ def _write_figures(
         range_bars(
             {n: s["per_range"] for n, s in summaries.items()},
             [(HEADLINE, "mIoU (moving, static)"), ("moving_iou", "moving IoU")],
+            reference=("paper, Table 3 (KITTI)", PAPER["table3"]),
         ),
         out_dir / figures["per_range"],
     )

@@ -104,8 +104,15 @@ def qualitative_grid(shown: Sequence[ShownFrame], grid: BEVGrid, title: str) -> 
     return figure
 
 
-def range_bars(per_range: dict[str, dict[str, dict[str, Any]]], metrics: Sequence[tuple[str, str]]) -> Figure:
-    """Grouped bars per forward range bin, a bar per checkpoint; ``per_range``: checkpoint -> bin -> summary."""
+def range_bars(
+    per_range: dict[str, dict[str, dict[str, Any]]],
+    metrics: Sequence[tuple[str, str]],
+    reference: tuple[str, dict[str, float]] | None = None,
+) -> Figure:
+    """Grouped bars per forward range bin, a bar per checkpoint; ``per_range``: checkpoint -> bin -> summary.
+
+    ``reference``: (label, bin -> percentage) drawn as black ticks on the first metric's plot (the paper's Table 3).
+    """
     names = list(per_range)
     bins = list(next(iter(per_range.values())))
     figure = Figure(figsize=(4.2 * len(metrics), 3.2), layout="constrained")
@@ -126,6 +133,11 @@ def range_bars(per_range: dict[str, dict[str, dict[str, Any]]], metrics: Sequenc
         ax.set_ylabel(f"{label} (%)")
         ax.set_xlabel("forward distance")
         ax.grid(axis="y", alpha=0.3)
+    if reference is not None:
+        name, percent = reference
+        known = [(i, percent[b]) for i, b in enumerate(bins) if b in percent]
+        if known:
+            axes[0].scatter(*zip(*known, strict=True), marker="_", s=400, color="black", label=name, zorder=3)
     axes[0].legend(fontsize=7)
     return figure
 

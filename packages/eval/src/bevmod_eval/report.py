@@ -24,7 +24,7 @@ HEADLINE_WHY = (
     'mean moving IoU (Table 3\'s "mIoU over all the images" may mean that); and the moving/background mean, '
     "which on near-empty BEV maps stays near 50 % plus half the moving IoU, so it cannot tell models apart well."
 )
-PAPER = {
+PAPER: dict[str, Any] = {
     "source": "Rashed et al., BEV-MODNet, ITSC 2021: Table 2 (mIoU, fps) and Table 3 (mIoU per range), on KITTI",
     "table2": [
         {
