@@ -25,6 +25,7 @@ def eval_checkpoints(
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
     batch_size: Annotated[int, typer.Option("--batch-size", help="Frames per forward pass while scoring.")] = 8,
+    workers: Annotated[int, typer.Option("--workers", help="Data-loader processes preparing the inputs.")] = 0,
     classes: Annotated[
         str, typer.Option("--classes", help="Ground-truth classes scored: vehicles (the paper's) or all.")
     ] = "vehicles",
@@ -38,6 +39,7 @@ def eval_checkpoints(
         drives=drives,
         device=device,
         batch_size=batch_size,
+        workers=workers,
         classes=classes,
         speed_iterations=speed_iterations,
         predictions=not no_predictions,
