@@ -1,4 +1,4 @@
-"""`bevmod eval` end to end: synthetic drives, labels, flow, a `tiny` run and a front-view run, then the report.
+"""`bevmod eval` end to end: synthetic drives, labels, flow (the commands), a `tiny` run and a front-view run, the report.
 
 Every file of the report is opened by a reader that did not write it: JSON
 by the standard library, PNG by OpenCV and matplotlib, predictions.mcap by
@@ -19,6 +19,9 @@ import matplotlib.image
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+
+from bevmod_train.config import preset
+from bevmod_train.run import train
 
 
 def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
@@ -41,20 +44,12 @@ def runs(tmp_path_factory):
     run_ok("synth", str(kitti), "--drives", "2", "--frames", "12", "--size", "414x125", "--no-velodyne")
     run_ok("label", str(kitti), "--out", str(labels), "--workers", "1")
     run_ok("flow", str(labels), "--out", str(flow), "--workers", "1")
-    common = ("--preset", "tiny", "--epochs", "1", "--batch-size", "4", "--val-drives", "*_0002_sync", "--workers", "0")
-    run_ok("train", str(labels), str(flow), "--out", str(folder / "tiny"), *common)
-    run_ok(
-        "train",
-        str(labels),
-        str(flow),
-        "--out",
-        str(folder / "front"),
-        *common,
-        "--variant",
-        "front",
-        "--classes",
-        "all",
-    )
+    # Trained through the library (the train stage's own command is tested in test_train_cli.py).
+    for name, variant, classes in (("tiny", "flow", "vehicles"), ("front", "front", "all")):
+        config = preset(
+            "tiny", variant, epochs=1, batch_size=4, workers=0, classes=classes, val_drives=("*_0002_sync",)
+        )
+        train(labels, flow, folder / name, config)
     return folder
 
 
