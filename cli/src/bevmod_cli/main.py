@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 
 from bevmod_cli.commands import eval as eval_command
-from bevmod_cli.commands import flow, info, label, synth
+from bevmod_cli.commands import flow, info, label, synth, train
 from bevmod_cli.ui import err, out
 from bevmod_core import __version__
 from bevmod_core.errors import BevmodError
@@ -25,6 +25,7 @@ app.command("info")(info.info)
 app.command("label")(label.label)
 app.command("flow")(flow.flow)
 app.command("synth")(synth.synth)
+app.command("train")(train.train)
 app.command("eval")(eval_command.eval_checkpoints)
 
 

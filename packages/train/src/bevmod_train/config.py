@@ -63,6 +63,7 @@ class TrainConfig:
     jitter: float = 0.2  # photometric: brightness, contrast and saturation factors in [1 - jitter, 1 + jitter]
     seed: int = 0
     workers: int = 2  # data-loader worker processes per training process; changes speed, not results
+    threads: int = 0  # CPU only: torch's intra-op threads per process; 0 = the usable CPUs left over by the workers
     device: str = "auto"
     pretrained: str | None = None  # a torchvision resnet18 state-dict file; None trains from scratch
 
@@ -80,10 +81,10 @@ class TrainConfig:
                 raise ConfigError(f"{name} {getattr(self, name)!r} is not one of {', '.join(allowed)}")
         if {k: getattr(self.model, k) for k in VARIANTS[self.variant]} != VARIANTS[self.variant]:
             raise ConfigError(f"the model configuration is not variant {self.variant!r} ({VARIANTS[self.variant]})")
-        if self.epochs < 1 or self.batch_size < 1 or self.workers < 0 or self.seed < 0:
+        if self.epochs < 1 or self.batch_size < 1 or min(self.workers, self.threads, self.seed) < 0:
             raise ConfigError(
-                f"need epochs >= 1, batch size >= 1, workers >= 0, seed >= 0; got {self.epochs}, "
-                f"{self.batch_size}, {self.workers}, {self.seed}"
+                f"need epochs >= 1, batch size >= 1, workers, threads and seed >= 0; got {self.epochs}, "
+                f"{self.batch_size}, {self.workers}, {self.threads}, {self.seed}"
             )
         if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip_norm >= 0 and 0 <= self.min_lr_factor <= 1):
             raise ConfigError(

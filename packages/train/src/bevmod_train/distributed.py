@@ -41,6 +41,19 @@ def start(device: str) -> Processes:
     return Processes(rank=rank, world=world, device=chosen)
 
 
+def cpu_threads(requested: int, workers: int, world: int) -> int:
+    """Intra-op threads for a CPU process: ``requested``, or (0) this process's share of the CPUs less its workers.
+
+    More busy threads than cores costs far more than it gains: OpenMP's
+    threads spin at every barrier, and a step on two oversubscribed cores runs
+    several times slower than on one thread.
+    """
+    if requested:
+        return requested
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, usable // world - workers)
+
+
 def stop(processes: Processes) -> None:
     if processes.world > 1 and dist.is_initialized():
         dist.destroy_process_group()
@@ -51,12 +64,3 @@ def sum_over_processes(tensors: list[torch.Tensor], processes: Processes) -> Non
     if processes.world > 1:
         for tensor in tensors:
             dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
-
-
-def broadcast_text(text: str, processes: Processes) -> str:
-    """Rank 0's ``text`` on every process."""
-    if processes.world == 1:
-        return text
-    box = [text]
-    dist.broadcast_object_list(box, src=0)
-    return box[0]

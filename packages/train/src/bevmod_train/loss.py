@@ -39,6 +39,19 @@ class ChannelWeights:
             negative=tuple(1 / math.log(ENET_C + 1 - p) for p in positive_fraction),
         )
 
+    def prior_logits(self) -> tuple[float, ...]:
+        """Per channel, the constant logit that minimises this loss over the training split.
+
+        Minimising ``w+ p (-log q) + w- (1 - p) (-log(1 - q))`` over q gives
+        ``q = w+ p / (w+ p + w- (1 - p))``. Starting the network's output bias
+        there (the prior initialisation of Lin et al., RetinaNet, 2017) spares
+        the first epochs the work of learning how rare each class is.
+        """
+        return tuple(
+            math.log(max(wp * p, 1e-12) / (wn * (1 - p)))
+            for p, wp, wn in zip(self.positive_fraction, self.positive, self.negative, strict=True)
+        )
+
     def to_dict(self) -> dict[str, dict[str, float]]:
         return {
             name: {"positive_fraction": f, "positive_weight": wp, "negative_weight": wn}

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import random
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import LabelsReader
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, sha256_file
-from bevmod_model import OUTPUT_CHANNELS, build_model, load_imagenet
+from bevmod_model import OUTPUT_CHANNELS, BEVModNet, build_model, load_imagenet
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
 from bevmod_train.data import (
@@ -49,7 +50,7 @@ from bevmod_train.sampler import EpochSampler
 from bevmod_train.state import load_state, restore_random_states
 
 RUN_FORMAT = "bevmod.train-run/1"
-RESUMABLE_CHANGES = ("workers", "device")  # change speed, not results
+RESUMABLE_CHANGES = ("workers", "threads", "device")  # speed, not the computation (threads, device: its last bits)
 
 
 def train(
@@ -89,55 +90,19 @@ def _train(
 ) -> dict[str, Any]:
     check_pair(labels, flow)
     check_front_view_classes(labels, config)
-    inputs = {
-        "labels": {"path": str(labels.path), "artifact_id": labels.artifact_id},
-        "flow": {"path": str(flow.path), "artifact_id": flow.artifact_id},
-        "pretrained": None
-        if config.pretrained is None
-        else {"path": config.pretrained, "sha256": sha256_file(Path(config.pretrained))},
-    }
+    inputs = _inputs(labels, flow, config)
     stored = _check_resume(run_dir, config, inputs) if resume else None
     if not resume and processes.is_main:
         _check_fresh(run_dir)
-    if processes.world > 1 and config.batch_size % processes.world:
-        raise ConfigError(f"batch size {config.batch_size} does not split evenly over {processes.world} processes")
-    batch = config.batch_size // processes.world
-
-    # Samples, split by drive, and the datasets.
-    samples = usable_samples(labels, flow)
-    if not samples:
-        raise InputError("no frame has an image, a predecessor and cached flow", labels.path)
-    train_drives, val_drives = split_drives(sorted({s.drive for s in samples}), config)
-    train_set = FrameDataset(labels, flow, [s for s in samples if s.drive in train_drives], config, augment=True)
-    val_set = FrameDataset(labels, flow, [s for s in samples if s.drive in val_drives], config, augment=False)
-    if len(train_set) < config.batch_size:
-        raise ConfigError(f"{len(train_set)} training samples make no full batch of {config.batch_size}")
+    train_set, val_set, split = _datasets(labels, flow, config)
     fractions = tuple(stored["loss_weights_from"]) if stored else positive_fractions(train_set)
     weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
-
-    # The network, on every process from the same seed; ImageNet weights only when given.
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed)
-    random.seed(config.seed)
-    net = build_model(config.model)
-    if config.pretrained and not resume:
-        load_imagenet(net, config.pretrained)
-    net.to(processes.device)
-    model = net if processes.world == 1 else DistributedDataParallel(net, device_ids=_device_ids(processes))
-    sampler = EpochSampler(train_set, processes.rank, processes.world, config.seed)
-    steps_per_epoch = len(sampler) // batch
-    optimizer = build_optimizer(list(model.parameters()), config)
-    scheduler = build_scheduler(optimizer, config, steps_per_epoch)
-    amp_dtype = _amp_dtype(config, processes.device)
-    scaler = torch.amp.GradScaler(processes.device.type, enabled=amp_dtype == torch.float16)
-
-    log = RunLog(run_dir / "log.txt", progress.log) if processes.is_main else (lambda message: None)
     provenance = make_provenance("train", config.to_dict(), inputs)
     run = {
         "format": RUN_FORMAT,
         "config": config.to_dict(),
         "inputs": inputs,
-        "split": {"train": train_drives, "val": val_drives},
+        "split": split,
         "samples": {"train": len(train_set), "val": len(val_set)},
         "loss_weights_from": list(fractions),
         "loss_weights": weights.to_dict(),
@@ -146,42 +111,19 @@ def _train(
         "device": str(processes.device),
         "provenance": provenance,
     }
-    parts = Parts(
-        config=config,
-        net=net,
-        model=model,
-        optimizer=optimizer,
-        scheduler=scheduler,
-        scaler=scaler,
-        criterion=WeightedBCE(weights).to(processes.device),
-        sampler=sampler,
-        train_loader=_loader(train_set, batch, config.workers, processes, sampler=sampler),
-        val_loader=_loader(
-            Subset(val_set, range(processes.rank, len(val_set), processes.world)), batch, config.workers, processes
-        ),
-        processes=processes,
-        amp_dtype=amp_dtype,
-        run_dir=run_dir,
-        checkpoint_extra={
-            "train_config": config.to_dict(),
-            "inputs": inputs,
-            "split": run["split"],
-            "loss_weights": weights.to_dict(),
-            "provenance": provenance,
-        },
-        log=log,
-        progress=progress if processes.is_main else NullProgress(),
-    )
+    log = RunLog(run_dir / "log.txt", progress.log) if processes.is_main else (lambda message: None)
+    extra = {
+        "train_config": config.to_dict(),
+        "inputs": inputs,
+        "split": split,
+        "loss_weights": weights.to_dict(),
+        "provenance": provenance,
+    }
+    parts = _parts(config, processes, train_set, val_set, weights, run_dir, extra, log, progress, resume)
 
     start_epoch = 0
     if resume:
-        state = load_state(run_dir / "state.pt")
-        net.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        scaler.load_state_dict(state["scaler"])
-        restore_random_states(state["random"])
-        parts.history, parts.best, start_epoch = state["history"], state["best"], state["epochs_done"]
+        start_epoch = _restore(parts, load_state(run_dir / "state.pt"))
         log(f"resumed {run_dir} after epoch {start_epoch} of {config.epochs}")
     elif processes.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -197,7 +139,7 @@ def _train(
         "best": parts.best,
         "last": parts.history[-1] if parts.history else None,
         "samples": run["samples"],
-        "split": run["split"],
+        "split": split,
         "initialisation": run["initialisation"],
         "processes": processes.world,
         "device": str(processes.device),
@@ -207,6 +149,107 @@ def _train(
         write_curves(run_dir, parts.history)
         log(f"summary: {json.dumps(summary)}")
     return summary
+
+
+def _inputs(labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig) -> dict[str, Any]:
+    """What the run is made from, as recorded in run.json, the checkpoints and the provenance."""
+    pretrained = None
+    if config.pretrained is not None:
+        path = Path(config.pretrained)
+        if not path.is_file():
+            raise InputError("ImageNet weights file does not exist", path)
+        pretrained = {"path": str(path), "sha256": sha256_file(path)}
+    return {
+        "labels": {"path": str(labels.path), "artifact_id": labels.artifact_id},
+        "flow": {"path": str(flow.path), "artifact_id": flow.artifact_id},
+        "pretrained": pretrained,
+    }
+
+
+def _datasets(
+    labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig
+) -> tuple[FrameDataset, FrameDataset, dict[str, list[str]]]:
+    """The training set (augmented) and the validation set, split by drive."""
+    samples = usable_samples(labels, flow)
+    if not samples:
+        raise InputError("no frame has an image, a predecessor and cached flow", labels.path)
+    train_drives, val_drives = split_drives(sorted({s.drive for s in samples}), config)
+    train_set = FrameDataset(labels, flow, [s for s in samples if s.drive in train_drives], config, augment=True)
+    val_set = FrameDataset(labels, flow, [s for s in samples if s.drive in val_drives], config, augment=False)
+    if len(train_set) < config.batch_size:
+        raise ConfigError(f"{len(train_set)} training samples make no full batch of {config.batch_size}")
+    return train_set, val_set, {"train": train_drives, "val": val_drives}
+
+
+def _parts(
+    config: TrainConfig,
+    processes: distributed.Processes,
+    train_set: FrameDataset,
+    val_set: FrameDataset,
+    weights: ChannelWeights,
+    run_dir: Path,
+    checkpoint_extra: dict[str, Any],
+    log: Callable[[str], None],
+    progress: Progress,
+    resume: bool,
+) -> Parts:
+    """The network (the same on every process, from the seed), its optimiser, schedule and loaders."""
+    if config.batch_size % processes.world:
+        raise ConfigError(f"batch size {config.batch_size} does not split evenly over {processes.world} processes")
+    batch = config.batch_size // processes.world
+    if processes.device.type == "cpu":
+        torch.set_num_threads(distributed.cpu_threads(config.threads, config.workers, processes.world))
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    random.seed(config.seed)
+    net = build_model(config.model)
+    start_output_at_the_prior(net, weights)
+    if config.pretrained and not resume:
+        load_imagenet(net, config.pretrained)
+    net.to(processes.device)
+    model = net if processes.world == 1 else DistributedDataParallel(net, device_ids=_device_ids(processes))
+    sampler = EpochSampler(train_set, processes.rank, processes.world, config.seed)
+    optimizer = build_optimizer(list(model.parameters()), config)
+    amp_dtype = _amp_dtype(config, processes.device)
+    val_share = Subset(val_set, range(processes.rank, len(val_set), processes.world))
+    return Parts(
+        config=config,
+        net=net,
+        model=model,
+        optimizer=optimizer,
+        scheduler=build_scheduler(optimizer, config, steps_per_epoch=len(sampler) // batch),
+        scaler=torch.amp.GradScaler(processes.device.type, enabled=amp_dtype == torch.float16),
+        criterion=WeightedBCE(weights).to(processes.device),
+        sampler=sampler,
+        train_loader=_loader(train_set, batch, config.workers, processes, sampler=sampler),
+        val_loader=_loader(val_share, batch, config.workers, processes),
+        processes=processes,
+        amp_dtype=amp_dtype,
+        run_dir=run_dir,
+        checkpoint_extra=checkpoint_extra,
+        log=log,
+        progress=progress if processes.is_main else NullProgress(),
+    )
+
+
+def _restore(parts: Parts, state: dict[str, Any]) -> int:
+    """Load the training state into ``parts``; returns the number of epochs done."""
+    parts.net.load_state_dict(state["model"])
+    parts.optimizer.load_state_dict(state["optimizer"])
+    parts.scheduler.load_state_dict(state["scheduler"])
+    parts.scaler.load_state_dict(state["scaler"])
+    restore_random_states(state["random"])
+    parts.history, parts.best = state["history"], state["best"]
+    return int(state["epochs_done"])
+
+
+def start_output_at_the_prior(net: BEVModNet, weights: ChannelWeights) -> None:
+    """Set the bias of the network's last layer (the decoder's final transposed conv) to the loss's prior logits."""
+    bias = net.decoder.stages[-1].up.bias
+    if bias is None or bias.shape != (len(weights.channels),):
+        raise RuntimeError(f"the model's output layer has no bias of {len(weights.channels)} channels to initialise")
+    with torch.no_grad():
+        bias.copy_(torch.tensor(weights.prior_logits()))
 
 
 def _read_run(run_dir: Path) -> dict[str, Any]:
@@ -264,7 +307,8 @@ def _log_setup(
     model, grid = config.model, config.model.grid
     log(
         f"bevmod train: preset {config.preset}, variant {config.variant}, {config.epochs} epochs, batch "
-        f"{config.batch_size} over {processes.world} process(es) on {processes.device}, {config.optimizer} "
+        f"{config.batch_size} over {processes.world} process(es) on {processes.device} ({torch.get_num_threads()} "
+        f"threads, {config.workers} loader workers each), {config.optimizer} "
         f"lr {config.lr} ({config.schedule})"
     )
     log(f"initialised {run['initialisation']}")

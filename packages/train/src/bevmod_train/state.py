@@ -66,7 +66,12 @@ def save_state(path: Path, state: dict[str, Any]) -> None:
 def load_state(path: Path) -> dict[str, Any]:
     """Read on the CPU (random states must be CPU tensors); weights and optimiser state move when loaded."""
     if not path.is_file():
-        raise InputError("no training state to resume from", path, hint="a run writes state.pt after its first epoch")
+        raise InputError(
+            "no training state to resume from",
+            path,
+            hint="a run writes state.pt at the end of its first epoch; one stopped before has nothing to resume, "
+            "start it afresh in another folder",
+        )
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError) as exc:

@@ -1,0 +1,136 @@
+"""`bevmod train LABELS FLOW --out run/`: train BEV-MODNet on a labels MCAP and its flow cache."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+
+import bevmod_train
+from bevmod_cli.ui import err, out
+from bevmod_core.errors import ConfigError
+from bevmod_train import PRESETS, VARIANTS, load_run_config, preset
+
+
+class TrainBars:
+    """A `bevmod_train.progress.TrainProgress` drawn on stderr: epoch, step M/N, loss and samples per second."""
+
+    def __init__(self) -> None:
+        self._bars = Progress(
+            TextColumn("[progress.description]{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.fields[status]}"),
+            TimeElapsedColumn(),
+            console=err,
+        )
+        self._tasks: dict[str, TaskID] = {}
+
+    def __enter__(self) -> TrainBars:
+        self._bars.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._bars.stop()
+
+    def start(self, key: str, description: str, total: int | None) -> None:
+        self._tasks[key] = self._bars.add_task(description, total=total, status="")
+
+    def advance(self, key: str, steps: int = 1) -> None:
+        self._bars.advance(self._tasks[key], steps)
+
+    def status(self, key: str, text: str) -> None:
+        self._bars.update(self._tasks[key], status=text)
+
+    def log(self, message: str) -> None:
+        self._bars.console.print(message, markup=False, highlight=False)
+
+
+def train(
+    labels_mcap: Annotated[Path, typer.Argument(help="The labels MCAP written by `bevmod label`.")],
+    flow_cache: Annotated[Path, typer.Argument(help="Its flow cache written by `bevmod flow`.")],
+    out_dir: Annotated[Path | None, typer.Option("--out", help="The run folder to write.")] = None,
+    preset_name: Annotated[
+        str | None, typer.Option("--preset", help=f"{' or '.join(PRESETS)} (default paper: the paper's settings).")
+    ] = None,
+    variant: Annotated[
+        str | None, typer.Option("--variant", help=f"Model variant: {', '.join(VARIANTS)} (default flow).")
+    ] = None,
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (default: the preset's).")] = None,
+    batch_size: Annotated[
+        int | None, typer.Option("--batch-size", help="Batch over all processes (default: the preset's).")
+    ] = None,
+    val_drives: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--val-drives", help="Drive name or glob held out for validation; repeatable (default: the last drive)."
+        ),
+    ] = None,
+    split_file: Annotated[
+        Path | None, typer.Option("--split", help='JSON {"train": [...], "val": [...]} of drive names or globs.')
+    ] = None,
+    classes: Annotated[
+        str | None, typer.Option("--classes", help="vehicles (Car, Van, Truck; default) or all labelled classes.")
+    ] = None,
+    optimizer: Annotated[str | None, typer.Option("--optimizer", help="ranger (default) or adamw.")] = None,
+    lr: Annotated[float | None, typer.Option("--lr", help="Learning rate (default: the preset's).")] = None,
+    pretrained: Annotated[
+        Path | None, typer.Option("--pretrained", help="A torchvision resnet18 state-dict file (ImageNet weights).")
+    ] = None,
+    resume: Annotated[
+        Path | None, typer.Option("--resume", help="Continue this run folder exactly, with its own configuration.")
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
+    device: Annotated[str | None, typer.Option("--device", help="auto (default), cpu or cuda.")] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Data-loader processes per training process.")
+    ] = None,
+) -> None:
+    """Train a model on the labels and their flow; writes checkpoints, metrics and curves into the run folder.
+
+    Several GPUs: torchrun --nproc-per-node N -m bevmod_cli train LABELS FLOW --out run/
+    """
+    changes = {
+        "preset": preset_name,
+        "variant": variant,
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "classes": classes,
+        "optimizer": optimizer,
+        "lr": lr,
+        "seed": seed,
+        "val_drives": tuple(val_drives) if val_drives else None,
+        "split_file": None if split_file is None else str(split_file),
+        "pretrained": None if pretrained is None else str(pretrained),
+    }
+    speed = {k: v for k, v in {"device": device, "workers": workers}.items() if v is not None}
+    if resume is not None:
+        given = [f"--{k.replace('_', '-')}" for k, v in changes.items() if v is not None]
+        if given or out_dir not in (None, resume):
+            raise ConfigError(f"--resume continues the run's own configuration; drop {', '.join(given) or '--out'}")
+        config, run_dir = load_run_config(resume).with_changes(**speed), resume
+    elif out_dir is None:
+        raise ConfigError("give the run folder with --out (or --resume a run)")
+    else:
+        chosen = {k: v for k, v in changes.items() if v is not None and k not in ("preset", "variant")}
+        config, run_dir = preset(preset_name or "paper", variant or "flow", **chosen, **speed), out_dir
+
+    main_process = os.environ.get("RANK", "0") == "0"  # under torchrun, rank 0 speaks for the run
+    with TrainBars() as bars:
+        progress = bars if main_process else None
+        summary = bevmod_train.train(labels_mcap, flow_cache, run_dir, config, progress, resume=resume is not None)
+    if not main_process:
+        return
+    best, last = summary["best"], summary["last"]
+    result = f"{summary['status']}: {run_dir} after {summary['epochs_done']}/{config.epochs} epochs"
+    if last is not None:
+        result += (
+            f"; validation moving IoU {last['val_moving_iou']:.3f} (last.pt), best {best['val_moving_iou']:.3f} "
+            f"at epoch {best['epoch']} (best.pt); initialised {summary['initialisation']}"
+        )
+    out.print(result, highlight=False)
+    if summary["status"] != "completed":
+        raise typer.Exit(1)
