@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
+from bevmod_cli.commands import chain, flow, info, label, predict, synth, train
 from bevmod_cli.commands import eval as eval_command
-from bevmod_cli.commands import flow, info, label, synth, train
 from bevmod_cli.ui import err, out
 from bevmod_core import __version__
 from bevmod_core.errors import BevmodError
@@ -27,6 +27,9 @@ app.command("flow")(flow.flow)
 app.command("synth")(synth.synth)
 app.command("train")(train.train)
 app.command("eval")(eval_command.eval_checkpoints)
+app.command("demo")(chain.demo)
+app.command("reproduce")(chain.reproduce)
+app.command("predict")(predict.predict)
 
 
 @app.callback(invoke_without_command=True)
