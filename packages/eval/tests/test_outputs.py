@@ -9,7 +9,7 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from bevmod_core.foxglove import grid_layers
+from bevmod_core.foxglove import T_camera_grid, grid_layers
 from bevmod_core.grid import BEVGrid
 from bevmod_eval.figures import ShownFrame, choose_frames, pr_curves, qualitative_grid, range_bars, save_png
 from bevmod_eval.metrics import BevMetrics, FrameResult
@@ -17,7 +17,6 @@ from bevmod_eval.predictions import (
     METADATA_NAME,
     TOPIC_LABELS_IMAGE,
     PredictionsWriter,
-    T_camera_grid,
     bev_image_topic,
     bev_topic,
     camera_topic,

@@ -30,6 +30,10 @@ from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from bevmod_core.geometry import make_transform, rot_x
+from bevmod_core.grid import BEVGrid
+from bevmod_core.kitti.calib import KITTI_CAMERA_HEIGHT
+
 RGBA = tuple[float, float, float, float]
 
 
@@ -82,6 +86,17 @@ def transform_matrix(transform: FrameTransform) -> np.ndarray:
     T[:3, :3] = rotation_matrix(transform.rotation)
     T[:3, 3] = (transform.translation.x, transform.translation.y, transform.translation.z)
     return T
+
+
+def T_camera_grid(grid: BEVGrid, height: float = KITTI_CAMERA_HEIGHT) -> np.ndarray:
+    """Pose of a BEV grid's cell (0, 0) corner in the camera frame, for a foxglove.Grid message.
+
+    Foxglove lays a grid's columns along its pose's x axis and rows along its
+    y axis; BEV row 0 is the far edge, so the grid's y axis is the camera's -z
+    and its normal the camera's +y (down). The grid lies on the road, ``height``
+    below the camera, so that labels and predictions overlay in a 3D panel.
+    """
+    return make_transform(rot_x(-np.pi / 2), [grid.x_min, height, grid.z_max])
 
 
 def pose(T: np.ndarray) -> Pose:

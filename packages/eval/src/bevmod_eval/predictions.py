@@ -29,11 +29,10 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
 from mcap.writer import CompressionType, Writer
 
-from bevmod_core.foxglove import compressed_image, protobuf_schema, uint8_grid
+from bevmod_core.foxglove import T_camera_grid, compressed_image, protobuf_schema, uint8_grid
 from bevmod_core.grid import BEVGrid
 from bevmod_core.labels import CHANNEL_DRIVE_KEY, FRAME_CAMERA
 from bevmod_eval.render import MOVING, STATIC, bev_image, encode_png
-from bevmod_model.ipm import KITTI_CAMERA_HEIGHT
 
 METADATA_NAME = "bevmod.predictions"
 TOPIC_LABELS_IMAGE = "/bev/labels/image"
@@ -50,21 +49,6 @@ def bev_image_topic(name: str) -> str:
 
 def camera_topic(name: str) -> str:
     return f"/camera/predictions/{name}"
-
-
-def T_camera_grid(grid: BEVGrid, height: float = KITTI_CAMERA_HEIGHT) -> np.ndarray:
-    """Pose of the grid's cell (0, 0) corner in the camera frame: columns along +x, rows along -z (towards the ego).
-
-    Foxglove lays a grid's columns along its pose's x axis and rows along its
-    y axis; BEV row 0 is the far edge, so the grid's y axis is the camera's -z
-    and its normal the camera's +y (down). The grid is drawn on the road,
-    ``height`` below the camera, where the labels' ``/bev/labels`` lies, so the
-    two overlay in a 3D panel.
-    """
-    T = np.eye(4)
-    T[:3, :3] = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # columns: grid x, y, z in camera axes
-    T[:3, 3] = (grid.x_min, height, grid.z_max)
-    return T
 
 
 def front_view_image(moving: np.ndarray, static: np.ndarray) -> np.ndarray:

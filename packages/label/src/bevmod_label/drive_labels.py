@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from bevmod_core import foxglove
-from bevmod_core.geometry import make_transform, rot_x
+from bevmod_core.geometry import make_transform
 from bevmod_core.kitti import KittiDrive, Tracklet
 from bevmod_core.labels import (
     FRAME_CAMERA,
@@ -37,8 +37,6 @@ from bevmod_label.motion import decide_motion, world_positions
 from bevmod_label.overrides import Override, override_mask
 from bevmod_label.stats import ClassCounts
 
-# Where Foxglove draws the BEV grid: on the ground, KITTI's camera mount height below camera 2 (display only).
-CAMERA_HEIGHT_M = 1.65
 MOVING_RGBA, STATIC_RGBA = (0.9, 0.1, 0.1, 0.6), (0.1, 0.3, 0.9, 0.6)
 OUTSIDE_ALPHA = 0.2  # boxes that are not labelled (class, field of view or range) are drawn faint
 
@@ -111,7 +109,7 @@ def label_drive(
     image_frames = set(drive.image_frames(2))
     hasher = _DriveHasher(drive)
     counts = ClassCounts()
-    T_cam_grid = make_transform(rot_x(-np.pi / 2), [config.grid.x_min, CAMERA_HEIGHT_M, config.grid.z_max])
+    T_cam_grid = foxglove.T_camera_grid(config.grid)
     static_tf = [(FRAME_IMU, FRAME_VELODYNE, calib.T_imu_velo), (FRAME_VELODYNE, FRAME_CAMERA, calib.T_velo_cam2)]
 
     with open(part_path, "wb") as stream:

@@ -27,8 +27,7 @@ from torch import Tensor
 
 from bevmod_core.geometry import rot_x
 from bevmod_core.grid import BEVGrid
-
-KITTI_CAMERA_HEIGHT = 1.65  # metres from the road to camera 2, KITTI's setup (Geiger et al., IJRR 2013)
+from bevmod_core.kitti.calib import KITTI_CAMERA_HEIGHT
 
 
 def homography_image_from_bev(

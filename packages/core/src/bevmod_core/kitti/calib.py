@@ -19,6 +19,7 @@ from bevmod_core.geometry import invert, make_transform
 CAM_TO_CAM = "calib_cam_to_cam.txt"
 VELO_TO_CAM = "calib_velo_to_cam.txt"
 IMU_TO_VELO = "calib_imu_to_velo.txt"
+KITTI_CAMERA_HEIGHT = 1.65  # metres from the road to the cameras, KITTI's setup (Geiger et al., IJRR 2013)
 
 # Keys that hold text, not numbers.
 _TEXT_KEYS = {"calib_time"}
