@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -31,3 +32,17 @@ def test_a_drive_without_tracklets_is_one_line_and_exit_1(kitti_sample, tmp_path
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "no tracklet_labels.xml" in lines[0]
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_info_counts_every_drive_of_a_labels_mcap(kitti_sample, tmp_path):
+    """A topic has one channel per drive; `info` adds them up."""
+    root = tmp_path / "kitti"
+    shutil.copytree(kitti_sample, root)
+    date = root / "2011_09_26"
+    shutil.copytree(date / "2011_09_26_drive_0001_sync", date / "2011_09_26_drive_0002_sync")
+    out = tmp_path / "two.mcap"
+    assert bevmod("label", str(root), "--out", str(out), "--workers", "1").returncode == 0
+    info = bevmod("info", str(out), "--json")
+    assert info.returncode == 0, info.stderr
+    tf = json.loads(info.stdout)["channels"]["/tf"]
+    assert (tf["messages"], tf["channels"]) == (216, 2)

@@ -78,14 +78,14 @@ def describe_mcap(path: Path) -> dict[str, Any]:
         raise InputError("MCAP file has no summary section (was it written completely?)", path)
     stats = summary.statistics
     counts = stats.channel_message_counts if stats else {}
-    channels = {
-        ch.topic: {
-            "schema": summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "",
-            "encoding": ch.message_encoding,
-            "messages": counts.get(ch.id, 0),
-        }
-        for ch in summary.channels.values()
-    }
+    # A topic may have one channel per drive: count its messages over all of them.
+    channels: dict[str, dict[str, Any]] = {}
+    for ch in summary.channels.values():
+        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+        entry = channels.setdefault(ch.topic, {"schema": schema, "encoding": ch.message_encoding, "messages": 0,
+                                               "channels": 0})  # fmt: skip
+        entry["messages"] += counts.get(ch.id, 0)
+        entry["channels"] += 1
     info: dict[str, Any] = {"mcap": str(path), "channels": channels}
     if stats:
         info["messages"] = stats.message_count
