@@ -1,13 +1,15 @@
 """Does the data loader keep up with the model? Loader samples/s with 0, 1 and 2 workers beside the training step.
 
-    python benchmarks/bench_loader.py                                   # synthetic drives (bevmod synth, label, flow)
+    python benchmarks/bench_loader.py                                   # synthetic drives at 1242x375, flow at 0.5
     python benchmarks/bench_loader.py --labels labels.mcap --flow flow.h5 --preset paper
 
 The loader figure is the training set's loader as `bevmod train` builds it
 (augmentation on: flip, jitter), batch of the preset, timed over whole
-batches after the first (which includes starting the workers). The step
-figure is one optimiser step of the preset's model (forward, weighted BCE,
-backward, Ranger) on a batch already in memory, after two warm-up steps.
+batches after the first (which includes starting the workers), with torch's
+threads in this process set as `bevmod train` sets them (the CPUs less the
+workers). The step figure is one optimiser step of the preset's model
+(forward, weighted BCE, backward, Ranger) on a batch already in memory, the
+median after two warm-up steps, with one thread and with all CPUs.
 Wall times: other load on the machine blurs them.
 """
 
@@ -22,13 +24,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, RandomSampler
 
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.labels import LabelsReader
 from bevmod_model import OUTPUT_CHANNELS, build_model
 from bevmod_train import preset
 from bevmod_train.data import FrameDataset, usable_samples
+from bevmod_train.distributed import cpu_threads
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.optim import build_optimizer
 
@@ -37,31 +40,31 @@ def machine() -> str:
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return (
         f"{platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs ({usable} usable), "
-        f"python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
+        f"load average {os.getloadavg()[0]:.1f}, python {platform.python_version()}, torch {torch.__version__} ({torch.get_num_threads()} threads), "
         f"numpy {np.__version__}"
     )
 
 
 def synthetic_inputs(folder: Path) -> tuple[Path, Path]:
-    """Three synthetic drives of 20 frames at 621x188, labelled, with flow at full scale."""
+    """Three synthetic drives of 16 frames at KITTI's 1242x375, labelled, with flow at half scale (621x188)."""
     from bevmod_flow import FlowConfig, flow_cache
     from bevmod_label import label_kitti
     from bevmod_synth import SynthConfig, generate
 
-    generate(folder / "kitti", SynthConfig(drives=3, frames=20, image_size=(621, 188), write_velodyne=False))
+    generate(folder / "kitti", SynthConfig(drives=3, frames=16, write_velodyne=False))
     labels, flow = folder / "labels.mcap", folder / "flow.h5"
     label_kitti(folder / "kitti", labels)
-    flow_cache(labels, flow, FlowConfig(), workers=1)
+    flow_cache(labels, flow, FlowConfig(scale=0.5), workers=1)
     return labels, flow
 
 
 def loader_rate(dataset: FrameDataset, batch: int, workers: int, batches: int) -> float:
-    loader = DataLoader(dataset, batch_size=batch, shuffle=True, num_workers=workers, drop_last=True)
-    iterator = iter(loader)
-    next(iterator)  # starts the workers, opens the readers
+    """Samples per second over ``batches`` batches, after a first one that starts the workers and opens the readers."""
+    draws = RandomSampler(dataset, replacement=True, num_samples=batch * (batches + 1))
+    iterator = iter(DataLoader(dataset, batch_size=batch, sampler=draws, num_workers=workers))
+    next(iterator)
     started = time.perf_counter()
-    timed = min(batches, len(loader) - 1)
-    seen = sum(next(iterator)["rgb"].shape[0] for _ in range(timed))
+    seen = sum(batch["rgb"].shape[0] for batch in iterator)
     return seen / (time.perf_counter() - started)
 
 
@@ -88,7 +91,7 @@ def main() -> None:
     parser.add_argument("--labels", type=Path)
     parser.add_argument("--flow", type=Path)
     parser.add_argument("--preset", default="tiny", choices=["tiny", "paper"])
-    parser.add_argument("--batches", type=int, default=8, help="batches timed per worker count")
+    parser.add_argument("--batches", type=int, default=12, help="batches timed per worker count")
     parser.add_argument("--steps", type=int, default=3, help="training steps timed")
     args = parser.parse_args()
 
@@ -106,13 +109,17 @@ def main() -> None:
             f"grid {config.model.grid.rows}x{config.model.grid.cols}, batch {config.batch_size}"
         )
         for workers in (0, 1, 2):
+            torch.set_num_threads(cpu_threads(0, workers, 1))  # as `bevmod train` sets them
             rate = loader_rate(dataset, config.batch_size, workers, args.batches)
-            print(f"loader, {workers} workers: {rate:7.1f} samples/s")
-        seconds = step_time(dataset, config.batch_size, args.steps)
-        print(
-            f"training step ({args.preset} model, batch {config.batch_size}): {seconds:.3f} s = "
-            f"{config.batch_size / seconds:.1f} samples/s"
-        )
+            print(f"loader, {workers} workers ({torch.get_num_threads()} threads here): {rate:7.1f} samples/s")
+        for threads in sorted({1, cpu_threads(0, 0, 1)}):
+            torch.set_num_threads(threads)
+            seconds = step_time(dataset, config.batch_size, args.steps)
+            print(
+                f"training step ({args.preset} model, batch {config.batch_size}, {threads} threads): {seconds:.3f} s "
+                f"= {config.batch_size / seconds:.1f} samples/s"
+            )
+        print(f"load average at the end: {os.getloadavg()[0]:.1f} (other processes share these CPUs)")
 
 
 if __name__ == "__main__":

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
+from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD, rgb_tensor
 from bevmod_train.transforms import (
     GridResampler,
     flip_about_principal_point,
@@ -111,7 +113,13 @@ def test_resampler_refuses_a_grid_that_is_no_coarsening(target):
 def test_jitter():
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, size=(8, 10, 3), dtype=np.uint8)
-    assert np.abs(jitter(image, (1.0, 1.0, 1.0)).astype(int) - image).max() <= 1
-    assert jitter(image, (0.5, 1.0, 1.0)).mean() == pytest.approx(image.mean() / 2, abs=1)
-    grey = jitter(image, (1.0, 1.0, 0.0))
-    assert np.abs(grey.max(axis=2).astype(int) - grey.min(axis=2)).max() <= 1
+    x = rgb_tensor(image, (10, 8))
+    torch.testing.assert_close(jitter(x, (1.0, 1.0, 1.0)), x)
+    colours = jitter(x, (0.5, 1.0, 1.0)) * torch.tensor(IMAGENET_STD).view(3, 1, 1) + torch.tensor(IMAGENET_MEAN).view(
+        3, 1, 1
+    )
+    assert colours.mean().item() == pytest.approx(image.mean() / 255 / 2, abs=1e-3)
+    grey = jitter(x, (1.0, 1.0, 0.0)) * torch.tensor(IMAGENET_STD).view(3, 1, 1) + torch.tensor(IMAGENET_MEAN).view(
+        3, 1, 1
+    )
+    torch.testing.assert_close(grey.max(dim=0).values, grey.min(dim=0).values)

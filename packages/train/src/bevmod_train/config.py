@@ -7,8 +7,9 @@ Two presets (`preset`):
   labels' default grid (0.25 m cells, 0-50 m forward, ±25 m lateral), batch 16,
   Ranger, weighted BCE, 60 epochs.
 - ``tiny``: a run of minutes on 2 CPU cores, for the demo and the tests —
-  320x96 input, 0.5 m cells, encoders and decoder at half and quarter width,
-  batch 8, 12 epochs.
+  320x96 input, 0.5 m cells, encoders at a quarter of ResNet18's width and a
+  quarter-width decoder, batch 4, 12 epochs, lr 5e-3 (chosen on synthetic
+  drives, see the README).
 
 A variant (`VARIANTS`) picks the model's motion input, head and view transform
 on top of a preset.
@@ -139,8 +140,8 @@ def _tiny_model(variant: str) -> ModelConfig:
         **VARIANTS[variant],
         input_size=(320, 96),
         grid=BEVGrid(cell=0.5),
-        encoder_width=32,
-        decoder_widths=(128, 64, 32, 16, 16),
+        encoder_width=16,
+        decoder_widths=(64, 32, 16, 16, 8),
         lift_depth_bins=16,
     )
 
@@ -158,6 +159,6 @@ def preset(name: str, variant: str = "flow", **overrides: Any) -> TrainConfig:
         base = TrainConfig(preset="paper", variant=variant, model=_paper_model(variant))
     else:
         base = TrainConfig(
-            preset="tiny", variant=variant, model=_tiny_model(variant), epochs=12, batch_size=8, lr=2e-3, workers=1
+            preset="tiny", variant=variant, model=_tiny_model(variant), epochs=12, batch_size=4, lr=5e-3, workers=1
         )
     return base.with_changes(**overrides)

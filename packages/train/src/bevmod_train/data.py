@@ -195,11 +195,6 @@ class FrameDataset(Dataset):
             else:
                 target = target[:, :, ::-1]  # the grid is symmetric about x = 0
             P = flipped_projection(P)
-        if rng is not None and self.config.jitter > 0:
-            factors = photometric_factors(rng, self.config.jitter)
-            image = jitter(image, factors)
-            previous = None if previous is None else jitter(previous, factors)
-
         size = model.input_size
         item = {
             "rgb": rgb_tensor(image, size),
@@ -210,6 +205,11 @@ class FrameDataset(Dataset):
             item["motion"] = flow_tensor(field, size)
         elif previous is not None:
             item["motion"] = rgb_tensor(previous, size)
+        if rng is not None and self.config.jitter > 0:  # at the input size: cheaper than on the full frame
+            factors = photometric_factors(rng, self.config.jitter)
+            item["rgb"] = jitter(item["rgb"], factors)
+            if previous is not None:
+                item["motion"] = jitter(item["motion"], factors)
         return item
 
     def _at_output_size(self, target: np.ndarray) -> np.ndarray:

@@ -13,8 +13,9 @@ column-wise about x = 0, and flow mirrors with u negated. The few columns the
 shift brings in from outside the frame are black, with zero flow. The grid
 must be symmetric about x = 0 (`TrainConfig` checks it).
 
-Photometric jitter changes brightness, contrast and saturation, the same
-factors for the frame and its predecessor, and never the geometry.
+Photometric jitter changes brightness, contrast and saturation of the
+network's input (at the input size), the same factors for the frame and its
+predecessor, and never the geometry.
 
 BEV targets come from the labels' grid. When the model's grid differs it must
 be a coarsening of the labels' grid: cells an integer multiple of the label
@@ -26,9 +27,11 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import torch
 
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
+from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD
 
 
 class GridResampler:
@@ -94,12 +97,18 @@ def photometric_factors(rng: np.random.Generator, strength: float) -> tuple[floa
     return float(b), float(c), float(s)
 
 
-def jitter(image: np.ndarray, factors: tuple[float, float, float]) -> np.ndarray:
-    """Apply brightness, contrast (about the mean grey) and saturation (about each pixel's grey) to RGB uint8."""
+def jitter(rgb: torch.Tensor, factors: tuple[float, float, float]) -> torch.Tensor:
+    """Brightness, contrast (about the mean grey) and saturation (about each pixel's grey) of a network input.
+
+    ``rgb`` is (3, H, W) normalised as `bevmod_model.inputs.rgb_tensor` makes it;
+    the jitter works on the [0, 1] colours underneath, at the input size.
+    """
     brightness, contrast, saturation = factors
-    x = image.astype(np.float32) * brightness
-    grey = x @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    x = (rgb * std + mean) * brightness
+    grey = (x * torch.tensor([0.299, 0.587, 0.114]).view(3, 1, 1)).sum(dim=0, keepdim=True)
     x = (x - grey.mean()) * contrast + grey.mean()
     grey = (grey - grey.mean()) * contrast + grey.mean()
-    x = grey[..., None] + (x - grey[..., None]) * saturation
-    return np.clip(x + 0.5, 0, 255).astype(np.uint8)
+    x = grey + (x - grey) * saturation
+    return (x.clamp(0, 1) - mean) / std
