@@ -40,7 +40,7 @@ def reproduce(
         str, typer.Option("--preset", help="Training preset: tiny (CPU) or paper (the paper's, a GPU).")
     ] = REPRODUCTION.preset,
     epochs: Annotated[
-        int | None, typer.Option("--epochs", help="Epochs per run (default: 10 for tiny, the preset's otherwise).")
+        int | None, typer.Option("--epochs", help="Epochs per run (default: 6 for tiny, the preset's otherwise).")
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
 ) -> None:

@@ -76,7 +76,7 @@ REPRODUCTION = ChainConfig(
     frames=50,
     seed=2021,
     variants=("flow", "rgb_prev", "front", "ipm"),
-    epochs=10,
+    epochs=6,
 )
 
 
