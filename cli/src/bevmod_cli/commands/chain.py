@@ -8,10 +8,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
 from rich.table import Table
 
 from bevmod_cli.ui import RichProgress, out
+from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
 from bevmod_synth import parse_size
 
 

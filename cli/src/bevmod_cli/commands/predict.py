@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from bevmod_pipeline import predict as run_predict
 
 from bevmod_cli.ui import RichProgress, out
+from bevmod_pipeline import predict as run_predict
 
 
 def predict(
