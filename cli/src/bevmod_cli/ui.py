@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -14,7 +16,8 @@ from rich.progress import (
 )
 
 err = Console(stderr=True, soft_wrap=True)  # a message is one line, whatever the width
-out = Console(soft_wrap=True)
+# Piped or redirected, results keep their lines and tables whole (rich would fold them to 80 columns).
+out = Console(soft_wrap=True, width=None if sys.stdout.isatty() else 200)
 
 
 class RichProgress:

@@ -93,7 +93,7 @@ def _run(out_dir: Path, config: ChainConfig, what: str) -> None:
             "n/a" if fps_model is None else f"{fps_model:.1f}",
             "n/a" if row["fps_pipeline"] is None else f"{row['fps_pipeline']:.1f}",
         )
-    out.print(table, width=max(out.width, 150))  # a table is read whole; do not fold it to a pipe's 80 columns
+    out.print(table)
     out.print(f"every artifact is in {out_dir}; {out_dir / 'INDEX.md'} says what each file is and how to open it")
 
 
