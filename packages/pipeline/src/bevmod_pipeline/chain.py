@@ -68,7 +68,7 @@ class ChainConfig:
 
 
 DEMO = ChainConfig()
-# The reproduction study: sized for about an hour on 2 CPU cores; scale it by configuration
+# The reproduction study: 18 minutes on 2 CPU cores (measured, README); scale it by configuration
 # (more drives and frames, image_size 1242x375, preset "paper") on a GPU.
 REPRODUCTION = ChainConfig(
     drives=16,
