@@ -26,7 +26,7 @@ from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig
 
 # name -> (motion input, head, view transform) of the model package's ModelConfig
-VARIANTS: dict[str, dict[str, str]] = {
+VARIANTS: dict[str, dict[str, Any]] = {
     "flow": {"motion": "flow", "head": "bev", "view_transform": "learned"},  # the paper's RGB + flow, end to end
     "rgb_prev": {"motion": "rgb_prev", "head": "bev", "view_transform": "learned"},  # the paper's RGB + RGB(prev)
     "rgb": {"motion": "none", "head": "bev", "view_transform": "learned"},  # no motion input: an ablation

@@ -245,7 +245,8 @@ def _restore(parts: Parts, state: dict[str, Any]) -> int:
 
 def start_output_at_the_prior(net: BEVModNet, weights: ChannelWeights) -> None:
     """Set the bias of the network's last layer (the decoder's final transposed conv) to the loss's prior logits."""
-    bias = net.decoder.stages[-1].up.bias
+    output_layer = net.decoder.stages[-1].up
+    bias = output_layer.bias if isinstance(output_layer, torch.nn.ConvTranspose2d) else None
     if bias is None or bias.shape != (len(weights.channels),):
         raise RuntimeError(f"the model's output layer has no bias of {len(weights.channels)} channels to initialise")
     with torch.no_grad():
