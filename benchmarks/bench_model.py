@@ -4,11 +4,11 @@
     python benchmarks/bench_model.py --quick    # batch 1 only, one timed pass: a first look in a few minutes
     python benchmarks/bench_model.py --variants flow-learned flow-lift
 
-Latency is the best wall time of a forward pass over random inputs (3
+Latency is the best wall time of a forward pass over random inputs (5
 passes at batch 1, one at batch 16, after a warm-up pass; the best, not the
 median, because the CPU is shared and others' work only ever adds), for the
-four combinations of memory format (NCHW or
-channels_last) and autograd mode (``torch.no_grad`` or ``torch.inference_mode``).
+four combinations of memory format (NCHW or channels_last) and autograd mode
+(``torch.no_grad`` or ``torch.inference_mode``).
 FLOPs are counted by ``torch.utils.flop_counter.FlopCounterMode`` at batch 1
 (a multiply-add is 2 FLOPs; grid_sample, pooling and scatter_add are not
 counted). The paper reports 85 fps for its network on a 2016-era GPU.
@@ -133,7 +133,7 @@ def main() -> None:
             model = build_model(config).eval()
             flops = gflops(model, random_inputs(config, 1))
             for batch in batches:
-                iterations = 1 if args.quick or batch > 1 else 3
+                iterations = 1 if args.quick or batch > 1 else 5
                 cells = []
                 for channels_last in (False, True):
                     memory_format = torch.channels_last if channels_last else torch.contiguous_format

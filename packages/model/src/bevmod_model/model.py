@@ -297,8 +297,9 @@ class LiftSplat(nn.Module):
         batch, channels, h, w = features.shape
         cells = grid.rows * grid.cols
         # Accumulate in float32 (under autocast too): a near cell sums thousands of contributions.
-        features = features.float().flatten(2)
-        depth_probs = depth_probs.float().flatten(2)
+        # Contiguous (B, C, h*w), even from channels_last maps: scatter_add_ along h*w is 3x slower otherwise.
+        features = features.float().flatten(2).contiguous()
+        depth_probs = depth_probs.float().flatten(2).contiguous()
         bev = features.new_zeros(batch, channels, cells + 1)  # the extra cell collects points off the grid
         with torch.no_grad(), torch.autocast(P.device.type, enabled=False):
             rays, origin = self.rays_in_road_frame(P.float(), h, w)
