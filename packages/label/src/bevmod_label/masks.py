@@ -12,8 +12,7 @@ import cv2
 import numpy as np
 
 from bevmod_core.grid import BEVGrid
-from bevmod_core.kitti import OBJECT_TYPES
-from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC
+from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, class_layer_value
 from bevmod_label.boxes import ObjectBox
 
 _SUBPIXEL_BITS = 4  # cv2 polygon vertices in 1/16 pixel
@@ -45,13 +44,13 @@ def footprint_cells(footprint_xz: np.ndarray, center_xz: np.ndarray, grid: BEVGr
 
 
 def bev_layers(boxes: Sequence[ObjectBox], moving: Sequence[bool], grid: BEVGrid) -> dict[str, np.ndarray]:
-    """uint8 layers ``moving``, ``static`` (0/1) and ``class_id`` (0 none, else 1 + index into OBJECT_TYPES)."""
+    """uint8 layers ``moving``, ``static`` (0/1) and ``class_id`` (0 none, else `class_layer_value` of the class)."""
     layers = {name: np.zeros(grid.shape, dtype=np.uint8) for name in ("moving", "static", "class_id")}
     for i in _far_to_near(boxes):
         box = boxes[i]
         rows, cols = footprint_cells(box.footprint_xz, box.center_cam[[0, 2]], grid)
         layers["moving" if moving[i] else "static"][rows, cols] = 1
-        layers["class_id"][rows, cols] = 1 + OBJECT_TYPES.index(box.object_type)
+        layers["class_id"][rows, cols] = class_layer_value(box.object_type)
     return layers
 
 
