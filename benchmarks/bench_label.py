@@ -32,7 +32,7 @@ import numpy as np
 from bevmod_core.kitti import find_drives
 from bevmod_core.labels import LabelsReader
 from bevmod_label import label_kitti
-from bevmod_label.evaluate import motion_confusion, read_ground_truth
+from bevmod_label.evaluate import motion_agreement, read_ground_truth
 from bevmod_synth import SynthConfig, generate
 
 
@@ -50,10 +50,10 @@ def precision_recall(root: Path, work: Path) -> None:
     truth = {d.name: read_ground_truth(d.path) for d in find_drives(root)}
     with LabelsReader(out) as labels:
         for labelled_only in (False, True):
-            c = motion_confusion(labels, truth, labelled_only=labelled_only)
+            c = motion_agreement(labels, truth, labelled_only=labelled_only)
             what = "labelled objects (class, FOV, range)" if labelled_only else "all tracklets"
             print(
-                f"  {what}: {c.object_frames} object-frames, tp {c.tp} fp {c.fp} fn {c.fn} tn {c.tn}: "
+                f"  {what}: {c.object_frames} object-frames, tp {c.counts.tp} fp {c.counts.fp} fn {c.counts.fn} tn {c.counts.tn}: "
                 f"precision {c.precision:.4f} recall {c.recall:.4f}"
             )
 

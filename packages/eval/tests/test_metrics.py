@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bevmod_core.grid import BEVGrid
-from bevmod_eval.metrics import BevMetrics, Confusion, PrecisionRecall, RegionScore, range_rows
+from bevmod_eval.metrics import BevMetrics, PrecisionRecall, RegionScore, range_rows
 
 # A 4 x 4 grid: forward 0-4 m in 1 m cells, rows 0-1 are 2-4 m, rows 2-3 are 0-2 m.
 GRID = BEVGrid(x_min=-2, x_max=2, z_min=0, z_max=4, cell=1)
@@ -22,26 +22,6 @@ def mask(*cells: tuple[int, int]) -> np.ndarray:
 
 def empty() -> np.ndarray:
     return np.zeros(GRID.shape, bool)
-
-
-def test_confusion_counts_and_ratios():
-    pred = np.array([[1, 1, 0], [0, 0, 0]], bool)
-    gt = np.array([[1, 0, 0], [1, 0, 0]], bool)
-    c = Confusion.of(pred, gt)
-    assert c.to_dict() == {"tp": 1, "fp": 1, "fn": 1, "tn": 3}
-    assert c.iou == pytest.approx(1 / 3)
-    assert c.precision == pytest.approx(1 / 2)
-    assert c.recall == pytest.approx(1 / 2)
-    assert c.negative_iou == pytest.approx(3 / 5)  # not-moving: TN 3 over TN + FP + FN = 5
-
-
-def test_zero_denominators_are_undefined_not_zero():
-    c = Confusion.of(np.zeros(4, bool), np.zeros(4, bool))
-    assert c.iou is None and c.precision is None and c.recall is None
-    assert c.negative_iou == 1.0
-    # nothing predicted, something there: recall 0 but precision undefined
-    c = Confusion.of(np.zeros(4, bool), np.array([1, 0, 0, 0], bool))
-    assert (c.iou, c.recall, c.precision) == (0.0, 0.0, None)
 
 
 def test_accumulated_and_per_frame_means_differ_and_empty_frames_are_skipped_and_counted():

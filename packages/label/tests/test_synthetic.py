@@ -12,7 +12,7 @@ from bevmod_core.geometry import invert, rot_z
 from bevmod_core.kitti import find_drives
 from bevmod_core.labels import LabelsReader
 from bevmod_label import label_kitti
-from bevmod_label.evaluate import motion_confusion, read_ground_truth
+from bevmod_label.evaluate import motion_agreement, read_ground_truth
 from bevmod_synth import SynthConfig, generate
 
 TINY = (64, 20)  # the labels do not depend on the pixels; tiny images keep the rendering quick
@@ -42,12 +42,12 @@ def test_moving_precision_and_recall_reach_99_percent_with_annotation_noise(nois
     root, out = noisy
     truth = {d.name: read_ground_truth(d.path) for d in find_drives(root)}
     with LabelsReader(out) as labels:
-        result = motion_confusion(labels, truth)
-    print(f"\nobject-frames {result.object_frames}: tp {result.tp} fp {result.fp} fn {result.fn} tn {result.tn}")
+        result = motion_agreement(labels, truth)
+    print(f"\nobject-frames {result.object_frames}: tp {result.counts.tp} fp {result.counts.fp} fn {result.counts.fn} tn {result.counts.tn}")
     print(
         f"precision {result.precision:.4f} recall {result.recall:.4f}; wrong (drive, track, frame, said moving): {result.errors}"
     )
-    assert result.tp > 100 and result.tn > 100  # both states are well represented
+    assert result.counts.tp > 100 and result.counts.tn > 100  # both states are well represented
     # A regression guard on one small drive (~200 moving object-frames: one pedestrian stopping in the first
     # second of its track costs 4% recall); the >= 0.99 of the data card is measured on 8 drives of 300 frames
     # by benchmarks/bench_label.py.

@@ -3,6 +3,12 @@
 BEV is the camera-2 xz-plane (x right, z forward). The grid is an image:
 row 0 is the far edge (z_max), the last row touches the ego (z_min), and
 columns grow with x, so the ego sits at the bottom centre.
+
+`GridResampler` moves boolean layers from one grid onto a coarser one (the
+labels' grid onto a model's): the coarse grid must be a coarsening of the fine
+one (cells a whole multiple, edges on fine-cell edges, inside its extent), and
+a coarse cell is set where at least half of its fine cells are. Anything else
+is refused rather than interpolated.
 """
 
 from __future__ import annotations
@@ -81,3 +87,37 @@ class BEVGrid:
             return cls(**{k: float(data[k]) for k in ("x_min", "x_max", "z_min", "z_max", "cell")})
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(f"invalid BEV grid record {data!r}: {exc}") from None
+
+
+class GridResampler:
+    """Maps boolean layers on ``source`` (e.g. the labels' grid) onto ``target`` (a model's) by majority of area."""
+
+    def __init__(self, source: BEVGrid, target: BEVGrid):
+        self.source, self.target = source, target
+        factor = target.cell / source.cell
+        col0 = (target.x_min - source.x_min) / source.cell
+        row0 = (source.z_max - target.z_max) / source.cell
+        whole = all(abs(v - round(v)) < 1e-6 for v in (factor, col0, row0))
+        self.factor, self.col0, self.row0 = round(factor), round(col0), round(row0)
+        inside = (
+            whole
+            and self.factor >= 1
+            and self.col0 >= 0
+            and self.row0 >= 0
+            and self.col0 + target.cols * self.factor <= source.cols
+            and self.row0 + target.rows * self.factor <= source.rows
+        )
+        if not inside:
+            raise ConfigError(
+                f"the BEV grid {target} is not a coarsening of the grid {source}",
+                hint="use cells that are a whole multiple of the label cell, edges on label-cell edges, inside the "
+                "labels' extent; or label with the model's grid",
+            )
+
+    def __call__(self, layer: np.ndarray) -> np.ndarray:
+        """bool (source rows, cols) -> bool (target rows, cols)."""
+        if self.source == self.target:
+            return np.asarray(layer, bool)
+        f, rows, cols = self.factor, self.target.rows, self.target.cols
+        window = np.asarray(layer)[self.row0 : self.row0 + rows * f, self.col0 : self.col0 + cols * f]
+        return window.reshape(rows, f, cols, f).mean(axis=(1, 3)) >= 0.5

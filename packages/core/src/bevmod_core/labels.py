@@ -16,6 +16,7 @@ import json
 import os
 import struct
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ import numpy as np
 
 from bevmod_core.errors import InputError
 from bevmod_core.grid import BEVGrid
+from bevmod_core.kitti.tracklets import OBJECT_TYPES
 
 TOPIC_IMAGE = "/camera/image_02"
 TOPIC_CALIBRATION = "/camera/calibration"
@@ -100,11 +102,25 @@ class FrameKey:
     has_image: bool
 
 
+def class_layer_value(name: str) -> int:
+    """The value of class ``name`` in the BEV ``class_id`` layer: 1 + its index in KITTI's OBJECT_TYPES (0 is none)."""
+    if name not in OBJECT_TYPES:
+        raise ValueError(f"{name!r} is not a KITTI object type ({', '.join(OBJECT_TYPES)})")
+    return 1 + OBJECT_TYPES.index(name)
+
+
 @dataclass(frozen=True)
 class BevLabels:
     moving: np.ndarray  # bool (rows, cols)
     static: np.ndarray  # bool (rows, cols)
-    class_id: np.ndarray  # uint8 (rows, cols): 0 none, else 1 + index into OBJECT_TYPES
+    class_id: np.ndarray  # uint8 (rows, cols): 0 none, else `class_layer_value` of the object's class
+
+    def of_classes(self, classes: Sequence[str] | None) -> tuple[np.ndarray, np.ndarray]:
+        """The moving and static cells of ``classes`` (every labelled class for None)."""
+        if classes is None:
+            return self.moving, self.static
+        chosen = np.isin(self.class_id, [class_layer_value(name) for name in classes])
+        return self.moving & chosen, self.static & chosen
 
 
 @dataclass(frozen=True)

@@ -13,29 +13,29 @@ from pathlib import Path
 
 from bevmod_core.errors import InputError
 from bevmod_core.labels import LabelsReader
+from bevmod_core.metrics import Confusion
 
 Truth = dict[tuple[int, int], bool]  # (track id, frame) -> moving
 
 
 @dataclass
-class Confusion:
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
-    tn: int = 0
+class MotionAgreement:
+    """The motion decisions against the truth, per object-frame: the counts and every disagreement."""
+
+    counts: Confusion = field(default_factory=Confusion)
     errors: list[tuple[str, int, int, bool]] = field(default_factory=list)  # (drive, track, frame, labelled moving)
 
     @property
-    def precision(self) -> float:
-        return self.tp / (self.tp + self.fp) if self.tp + self.fp else 1.0
+    def precision(self) -> float | None:
+        return self.counts.precision
 
     @property
-    def recall(self) -> float:
-        return self.tp / (self.tp + self.fn) if self.tp + self.fn else 1.0
+    def recall(self) -> float | None:
+        return self.counts.recall
 
     @property
     def object_frames(self) -> int:
-        return self.tp + self.fp + self.fn + self.tn
+        return self.counts.total
 
 
 def read_ground_truth(drive_dir: Path) -> Truth:
@@ -47,9 +47,9 @@ def read_ground_truth(drive_dir: Path) -> Truth:
     return {(o["track_id"], o["first_frame"] + k): bool(m) for o in data["objects"] for k, m in enumerate(o["moving"])}
 
 
-def motion_confusion(labels: LabelsReader, truth: dict[str, Truth], labelled_only: bool = False) -> Confusion:
+def motion_agreement(labels: LabelsReader, truth: dict[str, Truth], labelled_only: bool = False) -> MotionAgreement:
     """Compare every object-frame of the drives in ``truth`` (or only the labelled ones) with the truth."""
-    result = Confusion()
+    result = MotionAgreement()
     for key in labels.frames:
         if key.drive not in truth:
             continue
@@ -57,14 +57,12 @@ def motion_confusion(labels: LabelsReader, truth: dict[str, Truth], labelled_onl
             if labelled_only and not obj["labelled"]:
                 continue
             predicted, actual = obj["moving"], truth[key.drive][(obj["track_id"], key.frame)]
-            if predicted and actual:
-                result.tp += 1
-            elif predicted:
-                result.fp += 1
-            elif actual:
-                result.fn += 1
-            else:
-                result.tn += 1
+            result.counts += Confusion(
+                tp=int(predicted and actual),
+                fp=int(predicted and not actual),
+                fn=int(actual and not predicted),
+                tn=int(not predicted and not actual),
+            )
             if predicted != actual:
                 result.errors.append((key.drive, obj["track_id"], key.frame, predicted))
     return result
