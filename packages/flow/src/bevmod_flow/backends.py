@@ -11,6 +11,7 @@ checkpoint by its content hash; `register_backend` adds it by name.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Protocol
@@ -231,6 +232,20 @@ class FlowConfig:
     def make_backend(self) -> FlowBackend:
         entry = BACKENDS[self.backend]
         return entry.make(self.preset or entry.default_preset, **self.params)
+
+    def make_function(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """``(prev_rgb, next_rgb) -> field`` at this scale, with one backend built once (what prediction calls per frame)."""
+        return functools.partial(flow_at_scale, self.make_backend(), scale=self.scale)
+
+    @classmethod
+    def of_cache(cls, cache_config: Mapping[str, Any]) -> FlowConfig:
+        """The configuration that computes flow as a cache's was computed (its provenance ``config``, also in checkpoints).
+
+        A backend's ``params`` name its preset beside the values that decide the field.
+        """
+        params = dict(cache_config["params"])
+        preset = params.pop("preset", None)
+        return cls(backend=cache_config["backend"], preset=preset, params=params, scale=float(cache_config["scale"]))
 
 
 def field_size(image_size: tuple[int, int], scale: float) -> tuple[int, int]:
