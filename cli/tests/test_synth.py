@@ -26,11 +26,23 @@ def test_synth_then_info(tmp_path):
     assert again.returncode == 1 and "already exists" in again.stderr and "--overwrite" in again.stderr
 
 
+def test_a_rerun_keeps_the_drives_and_says_so(tmp_path):
+    args = ["synth", str(tmp_path), "--drives", "2", "--frames", "2", "--size", "32x16", "--no-velodyne"]
+    first = bevmod(*args, "--workers", "2")
+    assert first.returncode == 0, first.stderr
+    assert "(2 worker processes)" in first.stdout
+    again = bevmod(*args)
+    assert again.returncode == 0, again.stderr
+    assert f"wrote 0 drives under {tmp_path}, kept 2 written before" in again.stdout
+    assert again.stdout.count("kept (written before with these options)") == 2
+
+
 @pytest.mark.parametrize(
     ("args", "words"),
     [
         (["--size", "big"], "is not WIDTHxHEIGHT"),
         (["--frames", "1"], "frames must be"),
+        (["--workers", "-1"], "workers must be >= 0"),
     ],
 )
 def test_bad_options_are_one_line(tmp_path, args, words):

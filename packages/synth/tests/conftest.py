@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -35,3 +37,17 @@ def noisy_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("synth_noisy")
     generate(root, NOISY)
     return root
+
+
+@pytest.fixture(scope="session")
+def digest() -> Callable[[Path], dict[str, str]]:
+    """A tree as {relative path: sha256} of every file under it, to compare two runs file for file."""
+
+    def tree(root: Path) -> dict[str, str]:
+        return {
+            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(Path(root).rglob("*"))
+            if p.is_file()
+        }
+
+    return tree

@@ -1,8 +1,7 @@
-"""The same seed writes the same bytes; bad options are one-line errors; an existing drive is not overwritten."""
+"""The same seed writes the same bytes; bad options are one-line errors; a drive made otherwise is not overwritten."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 
 import pytest
@@ -13,21 +12,13 @@ from bevmod_synth import SynthConfig, generate, parse_size
 TINY = SynthConfig(drives=1, frames=3, seed=3, image_size=(96, 32), write_flow=True)
 
 
-def _digest(root) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
-
-
-def test_the_same_seed_writes_the_same_bytes(tmp_path):
+def test_the_same_seed_writes_the_same_bytes(tmp_path, digest):
     generate(tmp_path / "a", TINY)
     generate(tmp_path / "b", TINY)
-    a, b = _digest(tmp_path / "a"), _digest(tmp_path / "b")
+    a, b = digest(tmp_path / "a"), digest(tmp_path / "b")
     assert len(a) > 10 and a == b
     generate(tmp_path / "c", SynthConfig(drives=1, frames=3, seed=4, image_size=(96, 32), write_flow=True))
-    c = _digest(tmp_path / "c")
+    c = digest(tmp_path / "c")
     assert a.keys() == c.keys() and a != c
 
 
@@ -67,11 +58,15 @@ def test_sizes():
     assert parse_size("621x188") == (621, 188) and parse_size(" 310X94 ") == (310, 94)
 
 
-def test_an_existing_drive_is_kept_unless_overwrite(tmp_path):
+def test_an_existing_drive_is_kept_if_made_alike_and_refused_if_not_unless_overwrite(tmp_path):
     config = SynthConfig(drives=1, frames=2, image_size=(32, 16), write_velodyne=False)
     generate(tmp_path, config)
+    again = generate(tmp_path, config)
+    assert [d.kept for d in again.drives] == [True] and again.drives[0].frames == 2
+    other = SynthConfig(drives=1, frames=3, image_size=(32, 16), write_velodyne=False)
     with pytest.raises(InputError, match="already exists") as error:
-        generate(tmp_path, config)
+        generate(tmp_path, other)
+    assert "another configuration (frames 2 -> 3)" in str(error.value) and "--overwrite" in str(error.value)
     assert "\n" not in str(error.value)
-    summary = generate(tmp_path, config, overwrite=True)
-    assert summary.drives[0].frames == 2
+    summary = generate(tmp_path, other, overwrite=True)
+    assert summary.drives[0].frames == 3 and not summary.drives[0].kept

@@ -29,9 +29,17 @@ def synth(
         float, typer.Option("--annotation-noise", help="Scale of KITTI-like tracklet noise; 0 writes the exact truth.")
     ] = 1.0,
     first_drive: Annotated[int, typer.Option("--first-drive", help="Number of the first drive folder.")] = 1,
-    overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace drive folders that already exist.")] = False,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Write every drive anew, even those made with another configuration.")
+    ] = False,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Processes writing drives side by side (default 0: one per usable CPU).")
+    ] = 0,
 ) -> None:
-    """Write synthetic KITTI raw drives (camera 2, OXTS, Velodyne, tracklets) and a ground_truth.json per drive."""
+    """Write synthetic KITTI raw drives (camera 2, OXTS, Velodyne, tracklets) and a ground_truth.json per drive.
+
+    A rerun into the same OUT finishes an interrupted run: drives already written with the same options are kept.
+    """
     config = SynthConfig(
         drives=drives,
         frames=frames,
@@ -43,10 +51,11 @@ def synth(
         first_drive=first_drive,
     )
     with RichProgress() as progress:
-        summary = generate(out_root, config, progress, overwrite=overwrite)
+        summary = generate(out_root, config, progress, overwrite=overwrite, workers=workers)
     for d in summary.drives:
         tracks = ", ".join(f"{n} {cls}" for cls, n in d.tracklets.items()) or "no tracklets"
-        out.print(
-            f"{d.path}: {d.frames} frames, {tracks} ({d.moving_tracklets} moving), {d.seconds:.1f} s", highlight=False
-        )
-    out.print(f"wrote {len(summary.drives)} drives under {summary.root}", highlight=False)
+        took = "kept (written before with these options)" if d.kept else f"{d.seconds:.1f} s"
+        out.print(f"{d.path}: {d.frames} frames, {tracks} ({d.moving_tracklets} moving), {took}", highlight=False)
+    kept = f", kept {len(summary.kept)} written before" if summary.kept else ""
+    processes = f"{summary.workers} worker process" + ("es" if summary.workers > 1 else "")
+    out.print(f"wrote {len(summary.written)} drives under {summary.root}{kept} ({processes})", highlight=False)

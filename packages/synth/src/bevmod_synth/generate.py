@@ -1,8 +1,13 @@
 """`generate`: write synthetic drives in the exact KITTI raw layout, each with a ground-truth sidecar.
 
 Each drive is written into a hidden ``.<name>.partial`` folder and renamed
-into place when complete, so an interrupted run leaves no drive that a reader
-would take for a whole one.
+into place when complete, with its ``ground_truth.json``, so an interrupted
+run leaves no drive that a reader would take for a whole one. A rerun finishes
+the job: it removes what a killed run left half-written, keeps the drives
+already written with the same configuration (their sidecar records it) and
+writes the others. Drives are written side by side in worker processes; each
+is decided by (seed, drive number) alone, so the bytes do not depend on the
+number of workers. One run at a time writes into an output folder.
 """
 
 from __future__ import annotations
@@ -13,29 +18,34 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
-from bevmod_core.errors import InputError
+from bevmod_core.atomic import exclusive_lock, output_errors
+from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.geometry import invert
 from bevmod_core.kitti.calib import Calibration
 from bevmod_core.kitti.oxts import format_timestamp_ns
 from bevmod_core.progress import NullProgress, Progress
-from bevmod_core.provenance import make_provenance
+from bevmod_core.provenance import make_provenance, versions
 from bevmod_synth.calibration import write_calibration
 from bevmod_synth.camera import Camera, Rays, render, sensor_noise
 from bevmod_synth.config import DATE, SynthConfig
 from bevmod_synth.ego import T_world_imu, format_packet
 from bevmod_synth.flow import flow_ground_truth, write_flo, write_valid
+from bevmod_synth.pool import run_jobs, usable_cpus
 from bevmod_synth.scene import DriveScene, build_scene
 from bevmod_synth.tracklets import Annotation, T_velo_map, Visibility, annotate, write_tracklets
 from bevmod_synth.velodyne import Velodyne
 
 GROUND_TRUTH = "ground_truth.json"
 GROUND_TRUTH_FORMAT = "bevmod.synth.ground_truth/1"
+LOCK = ".bevmod-synth.lock"  # in the output folder: held while a run writes there
+SHAPING_VERSIONS = ("bevmod-synth", "numpy", "opencv-python-headless")  # what the bytes of a drive depend on
 
 OXTS_DATAFORMAT = """lat:   latitude of the oxts-unit (deg)
 lon:   longitude of the oxts-unit (deg)
@@ -78,12 +88,22 @@ class DriveSummary:
     tracklets: dict[str, int]  # class -> count
     moving_tracklets: int
     seconds: float
+    kept: bool = False  # written by an earlier run with the same configuration, left as it was
 
 
 @dataclass(frozen=True)
 class SynthSummary:
     root: Path
     drives: list[DriveSummary]
+    workers: int = 1
+
+    @property
+    def written(self) -> list[DriveSummary]:
+        return [d for d in self.drives if not d.kept]
+
+    @property
+    def kept(self) -> list[DriveSummary]:
+        return [d for d in self.drives if d.kept]
 
 
 def drive_name(number: int) -> str:
@@ -91,22 +111,96 @@ def drive_name(number: int) -> str:
 
 
 def generate(
-    out_root: Path, config: SynthConfig, progress: Progress | None = None, overwrite: bool = False
+    out_root: Path,
+    config: SynthConfig,
+    progress: Progress | None = None,
+    overwrite: bool = False,
+    workers: int | None = None,
 ) -> SynthSummary:
-    """Write ``config.drives`` drives under ``out_root/<date>/`` with the date's calibration files."""
+    """Write (or finish writing) ``config.drives`` drives under ``out_root/<date>/`` with the date's calibration.
+
+    A drive already there is kept when it was made with this configuration, and refused (a `InputError`) when
+    it was made otherwise or not by bevmod synth, unless ``overwrite`` (then every drive is written anew).
+    ``workers`` processes write drives side by side; None or 0 is one per usable CPU.
+    """
+    if workers is not None and workers < 0:
+        raise ConfigError(f"workers must be >= 0 (0: one per usable CPU), got {workers}")
     progress = progress or NullProgress()
-    date_dir = Path(out_root) / DATE
+    out_root = Path(out_root)
+    date_dir = out_root / DATE
     if date_dir.exists() and not date_dir.is_dir():
         raise InputError("exists and is not a folder", date_dir)
+    with exclusive_lock(out_root / LOCK, "synth", out_root), output_errors(date_dir):
+        date_dir.mkdir(exist_ok=True)
+        _remove_partials(date_dir)  # what a killed run left: nobody else writes here while we hold the lock
+        kept, todo = _plan(date_dir, config, overwrite)
+        if kept:
+            progress.log(f"keeping {len(kept)} drives already written with this configuration in {date_dir}")
+        calib = write_calibration(date_dir)
+        workers = min(workers or usable_cpus(), max(len(todo), 1))
+        job = partial(_write_drive, date_dir, calib, config)
+        written = run_jobs(job, todo, workers, progress, lambda number: date_dir / drive_name(number))
+    drives = sorted(kept + written, key=lambda d: d.name)
+    return SynthSummary(out_root, drives, workers)
+
+
+def _remove_partials(date_dir: Path) -> None:
+    """Hidden partial drives and files (``.<name>.partial``, ``.<name>.<pid>.partial``) of interrupted runs."""
+    for leftover in date_dir.glob(".*.partial"):
+        if leftover.is_dir() and not leftover.is_symlink():
+            shutil.rmtree(leftover)
+        else:
+            leftover.unlink()
+
+
+def _plan(date_dir: Path, config: SynthConfig, overwrite: bool) -> tuple[list[DriveSummary], list[int]]:
+    """The drives to keep as they are and the numbers of those to write; any other drive in the way is refused."""
+    kept, todo = [], []
     for number in config.drive_numbers():
-        existing = date_dir / drive_name(number)
-        if existing.exists() and not overwrite:
+        folder = date_dir / drive_name(number)
+        if overwrite or not folder.exists():
+            todo.append(number)
+            continue
+        truth = _read_truth(folder)
+        why = (
+            "was not made by bevmod synth (no readable ground_truth.json)"
+            if truth is None
+            else _made_otherwise(truth, config)
+        )
+        if why:
             raise InputError(
-                "drive folder already exists", existing, hint="write into another folder, or pass --overwrite"
+                f"drive folder already exists and {why}",
+                folder,
+                hint="write into another folder, or pass --overwrite to replace it",
             )
-    calib = write_calibration(date_dir)
-    drives = [_write_drive(date_dir, calib, config, number, progress) for number in config.drive_numbers()]
-    return SynthSummary(Path(out_root), drives)
+        assert truth is not None
+        counts = Counter(o["class"] for o in truth["objects"])
+        moving = sum(any(o["moving"]) for o in truth["objects"])
+        kept.append(DriveSummary(folder.name, folder, truth["frames"], dict(sorted(counts.items())), moving, 0.0, True))
+    return kept, todo
+
+
+def _read_truth(folder: Path) -> dict[str, Any] | None:
+    try:
+        truth = json.loads((folder / GROUND_TRUTH).read_text())
+    except (OSError, ValueError):
+        return None
+    return truth if isinstance(truth, dict) and truth.get("format") == GROUND_TRUTH_FORMAT else None
+
+
+def _made_otherwise(truth: dict[str, Any], config: SynthConfig) -> str | None:
+    """How the run that wrote a drive differs from ``config`` and this installation, in words; None if it does not."""
+    old, new = truth.get("config", {}), config.to_dict()
+    changes = [f"{key} {old.get(key)} -> {new[key]}" for key in new if old.get(key) != new[key]]
+    if changes:
+        return "was made with another configuration (" + ", ".join(changes) + ")"
+    old_versions, new_versions = truth.get("provenance", {}).get("versions", {}), versions()
+    changes = [
+        f"{name} {old_versions.get(name)} -> {new_versions.get(name)}"
+        for name in SHAPING_VERSIONS
+        if old_versions.get(name) != new_versions.get(name)
+    ]
+    return "was made by other versions (" + ", ".join(changes) + ")" if changes else None
 
 
 def _write_drive(
@@ -115,22 +209,23 @@ def _write_drive(
     started = time.perf_counter()
     name = drive_name(number)
     final, tmp = date_dir / name, date_dir / f".{name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    scene = build_scene(config.seed, number, config.frames)
-    T_velo_maps = T_velo_map(scene, calib.T_velo_imu)
-    progress.start(name, name, scene.num_frames)
-    vis = _write_frames(tmp, scene, calib, T_velo_maps, config, number, progress.advance)
-    noise_rng = np.random.default_rng(np.random.SeedSequence([config.seed, number, 2]))
-    annotations = annotate(scene, T_velo_maps, vis, config.annotation_noise, noise_rng)
-    write_tracklets(tmp / "tracklet_labels.xml", annotations)
-    _write_oxts(tmp / "oxts", scene, np.random.default_rng(np.random.SeedSequence([config.seed, number, 1])))
-    _write_timestamps(tmp, scene, config)
-    truth = ground_truth(scene, annotations, config, name)
-    (tmp / GROUND_TRUTH).write_text(json.dumps(truth, indent=1) + "\n")
-    if final.exists():
-        shutil.rmtree(final)
-    tmp.rename(final)
+    with output_errors(final):
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        scene = build_scene(config.seed, number, config.frames)
+        T_velo_maps = T_velo_map(scene, calib.T_velo_imu)
+        progress.start(name, name, scene.num_frames)
+        vis = _write_frames(tmp, scene, calib, T_velo_maps, config, number, progress.advance)
+        noise_rng = np.random.default_rng(np.random.SeedSequence([config.seed, number, 2]))
+        annotations = annotate(scene, T_velo_maps, vis, config.annotation_noise, noise_rng)
+        write_tracklets(tmp / "tracklet_labels.xml", annotations)
+        _write_oxts(tmp / "oxts", scene, np.random.default_rng(np.random.SeedSequence([config.seed, number, 1])))
+        _write_timestamps(tmp, scene, config)
+        truth = ground_truth(scene, annotations, config, name)
+        (tmp / GROUND_TRUTH).write_text(json.dumps(truth, indent=1) + "\n")
+        if final.exists():  # --overwrite: a kill between these two lines leaves the partial, which a rerun redoes
+            shutil.rmtree(final)
+        tmp.rename(final)
     counts = Counter(a.object_type for a in annotations)
     moving = sum(any(o["moving"]) for o in truth["objects"])
     return DriveSummary(
