@@ -35,6 +35,7 @@ TOPIC_OBJECTS = "/objects"
 TOPIC_BEV = "/bev/labels"
 TOPIC_FRONT_VIEW = "/camera/labels"
 TOPIC_RECORDS = "/bevmod/frame_labels"
+TOPIC_DEPTH = "/camera/depth"  # sparse LiDAR depth, foxglove.RawImage 16UC1 (bevmod_core.depth); drives with scans
 DATASET_METADATA = "bevmod.dataset"
 RECORD_SCHEMA_NAME = "bevmod.FrameLabels"
 CHANNEL_DRIVE_KEY = "drive"
@@ -210,6 +211,25 @@ class LabelsReader:
             raise InputError(f"{drive} frame {frame}: front-view map is not a readable PNG", self.path)
         return label
 
+    def has_depth(self, drive: str, frame: int) -> bool:
+        """Whether the frame has a LiDAR depth map (False for drives without Velodyne scans)."""
+        key = self._key(drive, frame)
+        return key.timestamp_ns in self._places.get((drive, TOPIC_DEPTH), {})
+
+    def depth(self, drive: str, frame: int) -> np.ndarray:
+        """float32 (H, W) LiDAR depth in metres at the stored image size, 0 where there is no return.
+
+        The nearest Velodyne return per pixel, camera-2 z (`bevmod_core.depth`); see `has_depth`.
+        """
+        from bevmod_core.depth import depth_from_message
+
+        if not self.has_depth(drive, frame):
+            raise InputError(f"{drive} frame {frame} has no depth (its drive has no Velodyne scan for it)", self.path)
+        try:
+            return depth_from_message(self._payload(drive, TOPIC_DEPTH, frame))
+        except ValueError as exc:
+            raise InputError(f"{drive} frame {frame}: depth image is damaged ({exc})", self.path) from None
+
     def T_world_camera(self, drive: str, frame: int) -> np.ndarray:
         """Camera 2's pose in the drive's world frame (the IMU at frame 0), from the frame's ``/tf`` message."""
         from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -270,7 +290,7 @@ class LabelsReader:
         channel_of = {
             cid: (ch.metadata.get(CHANNEL_DRIVE_KEY, ""), ch.topic)
             for cid, ch in summary.channels.items()
-            if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS, TOPIC_TF)
+            if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS, TOPIC_TF, TOPIC_DEPTH)
         }
         self._chunks = [
             _ChunkPlace(ci.chunk_start_offset, ci.chunk_length, ci.compression, ci.uncompressed_size)

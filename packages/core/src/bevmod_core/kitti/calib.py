@@ -48,9 +48,44 @@ def read_calib_file(path: Path) -> dict[str, np.ndarray]:
             values[key] = np.array([float(v) for v in rest.split()], dtype=np.float64)
         except ValueError:
             raise KittiFormatError(f"line {number} ({key}) holds a non-number", path) from None
+        if not np.isfinite(values[key]).all():
+            raise KittiFormatError(f"line {number} ({key}) holds a non-finite value (nan or inf)", path)
     if not values:
         raise KittiFormatError("calibration file is empty", path)
     return values
+
+
+ROTATION_TOLERANCE = 1e-3  # |R R^T - I| and |det R - 1|: KITTI prints 7 digits, so real files are within 1e-7
+
+
+def _rotation(values: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    """A 3x3 rotation; one that is not orthonormal (or is a reflection) is refused: transforms would shear."""
+    R = _take(values, key, (3, 3), path)
+    error = max(np.abs(R @ R.T - np.eye(3)).max(), abs(np.linalg.det(R) - 1.0))
+    if error > ROTATION_TOLERANCE:
+        raise KittiFormatError(
+            f"calibration key '{key}' is not a rotation (orthonormal, det +1): off by {error:.2g}", path
+        )
+    return R
+
+
+def _projection(values: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    """A rectified 3x4 projection: positive focal lengths and a third row [0, 0, 1, t] (depth is camera z)."""
+    P = _take(values, key, (3, 4), path)
+    if not (P[0, 0] > 0 and P[1, 1] > 0):
+        raise KittiFormatError(
+            f"calibration key '{key}' has focal lengths {P[0, 0]:g}, {P[1, 1]:g}; both must be > 0", path
+        )
+    if np.abs(P[2, :3] - [0.0, 0.0, 1.0]).max() > ROTATION_TOLERANCE:
+        raise KittiFormatError(f"calibration key '{key}' is not a rectified projection (third row 0 0 1 t)", path)
+    return P
+
+
+def _image_size(values: dict[str, np.ndarray], key: str, path: Path) -> np.ndarray:
+    size = _take(values, key, (2,), path)
+    if not (size >= 1).all():
+        raise KittiFormatError(f"calibration key '{key}' is an image size of {size.tolist()}; both must be >= 1", path)
+    return size
 
 
 def _take(values: dict[str, np.ndarray], key: str, shape: tuple[int, ...], path: Path) -> np.ndarray:
@@ -133,11 +168,16 @@ def scale_projection(P: np.ndarray, from_size: tuple[int, int], to_size: tuple[i
 
 
 def _rigid_from(values: dict[str, np.ndarray], path: Path) -> np.ndarray:
-    return make_transform(_take(values, "R", (3, 3), path), _take(values, "T", (3,), path))
+    return make_transform(_rotation(values, "R", path), _take(values, "T", (3,), path))
 
 
 def read_calibration(date_dir: Path) -> Calibration:
-    """Read the three calibration files of a KITTI raw date folder."""
+    """Read the three calibration files of a KITTI raw date folder.
+
+    Values are checked as well as parsed: every number finite, every rotation
+    orthonormal, every rectified projection with positive focal lengths, every
+    image size positive; each problem is a `KittiFormatError` naming file and key.
+    """
     date_dir = Path(date_dir)
     cam_path = date_dir / CAM_TO_CAM
     cam = read_calib_file(cam_path)
@@ -145,13 +185,13 @@ def read_calibration(date_dir: Path) -> Calibration:
     imu_path = date_dir / IMU_TO_VELO
     cameras = range(4)
     return Calibration(
-        P_rect={i: _take(cam, f"P_rect_0{i}", (3, 4), cam_path) for i in cameras},
-        R_rect={i: _take(cam, f"R_rect_0{i}", (3, 3), cam_path) for i in cameras},
-        S_rect={i: _take(cam, f"S_rect_0{i}", (2,), cam_path) for i in cameras},
-        S={i: _take(cam, f"S_0{i}", (2,), cam_path) for i in cameras},
+        P_rect={i: _projection(cam, f"P_rect_0{i}", cam_path) for i in cameras},
+        R_rect={i: _rotation(cam, f"R_rect_0{i}", cam_path) for i in cameras},
+        S_rect={i: _image_size(cam, f"S_rect_0{i}", cam_path) for i in cameras},
+        S={i: _image_size(cam, f"S_0{i}", cam_path) for i in cameras},
         K={i: _take(cam, f"K_0{i}", (3, 3), cam_path) for i in cameras},
         D={i: _take(cam, f"D_0{i}", (5,), cam_path) for i in cameras},
-        R={i: _take(cam, f"R_0{i}", (3, 3), cam_path) for i in cameras},
+        R={i: _rotation(cam, f"R_0{i}", cam_path) for i in cameras},
         T={i: _take(cam, f"T_0{i}", (3,), cam_path) for i in cameras},
         T_cam0_velo=_rigid_from(read_calib_file(velo_path), velo_path),
         T_velo_imu=_rigid_from(read_calib_file(imu_path), imu_path),

@@ -18,6 +18,30 @@ from bevmod_core.kitti.tracklets import Tracklet, read_tracklets
 
 DRIVE_DIR = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})_sync$")
 SENSOR_DIRS = ("image_00", "image_01", "image_02", "image_03", "oxts", "velodyne_points")
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+VELODYNE_POINT_BYTES = 16  # x, y, z, reflectance as float32
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's header (its first 24 bytes); anything else is an `InputError` naming the file.
+
+    Catches what decoding would refuse at a fraction of its cost: an empty file,
+    bytes that are not a PNG, a file that cannot be read.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(24)
+    except OSError as exc:
+        raise InputError(f"cannot read frame: {exc.strerror or exc}", path) from None
+    if not head:
+        raise InputError("frame is an empty file (0 bytes), not a PNG", path)
+    if head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise InputError("frame is not a PNG (its first bytes are not a PNG header)", path)
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if width == 0 or height == 0:
+        raise InputError(f"frame is a PNG of {width}x{height} pixels", path)
+    return width, height
 
 
 @dataclass(frozen=True)
@@ -131,7 +155,10 @@ class KittiDrive:
         path = self.image_path(frame, camera)
         if not path.is_file():
             raise InputError(f"frame {frame} of camera {camera} is missing", path)
-        return path.read_bytes()
+        try:
+            return path.read_bytes()
+        except OSError as exc:
+            raise InputError(f"cannot read frame {frame}: {exc.strerror or exc}", path) from None
 
     def image_size(self, camera: int = 2) -> tuple[int, int] | None:
         """(width, height) of the stored images, from the first one; None without images."""
@@ -160,12 +187,20 @@ class KittiDrive:
     def velodyne_path(self, frame: int) -> Path:
         return self.path / "velodyne_points" / "data" / f"{frame:010d}.bin"
 
+    def velodyne_frames(self) -> list[int]:
+        """Indices of the frames whose Velodyne scan file exists."""
+        data = self.path / "velodyne_points" / "data"
+        return sorted(int(p.stem) for p in data.glob("*.bin") if p.stem.isdigit()) if data.is_dir() else []
+
     def velodyne(self, frame: int) -> np.ndarray:
         """(N, 4) float32 x, y, z, reflectance in the Velodyne frame."""
         path = self.velodyne_path(frame)
         if not path.is_file():
             raise InputError(f"velodyne scan {frame} is missing", path)
-        raw = np.fromfile(path, dtype=np.float32)
+        try:
+            raw = np.fromfile(path, dtype="<f4")
+        except OSError as exc:
+            raise InputError(f"cannot read velodyne scan {frame}: {exc.strerror or exc}", path) from None
         if raw.size % 4:
             raise KittiFormatError(f"velodyne scan has {raw.size} floats, not a multiple of 4", path)
         return raw.reshape(-1, 4)

@@ -29,19 +29,54 @@ FIELD_INDEX = {name: i for i, name in enumerate(OXTS_FIELDS)}
 
 
 def read_oxts_packet(path: Path) -> np.ndarray:
-    """One ``oxts/data/NNNNNNNNNN.txt`` file as a float64 vector of the 30 fields."""
+    """One ``oxts/data/NNNNNNNNNN.txt`` file as a float64 vector of the 30 fields, checked by `check_packet`."""
     path = Path(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
         raise KittiFormatError("OXTS packet is missing", path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KittiFormatError(f"cannot read OXTS packet: {getattr(exc, 'strerror', None) or exc}", path) from None
     parts = text.split()
     if len(parts) != len(OXTS_FIELDS):
         raise KittiFormatError(f"OXTS packet has {len(parts)} fields, expected {len(OXTS_FIELDS)}", path)
     try:
-        return np.array([float(p) for p in parts], dtype=np.float64)
+        packet = np.array([float(p) for p in parts], dtype=np.float64)
     except ValueError:
         raise KittiFormatError("OXTS packet holds a non-number", path) from None
+    check_packet(packet, path)
+    return packet
+
+
+# Physical ranges of the pose fields; angles get a little slack for rounding in the written text.
+ANGLE_SLACK = 1e-3
+FIELD_RANGES: dict[str, tuple[float, float, str]] = {
+    "lat": (-90.0, 90.0, "degrees, exclusive: the Mercator projection has no poles"),
+    "lon": (-180.0, 180.0, "degrees"),
+    "alt": (-1000.0, 10000.0, "metres above sea level"),
+    "roll": (-np.pi - ANGLE_SLACK, np.pi + ANGLE_SLACK, "radians"),
+    "pitch": (-np.pi / 2 - ANGLE_SLACK, np.pi / 2 + ANGLE_SLACK, "radians"),
+    "yaw": (-np.pi - ANGLE_SLACK, np.pi + ANGLE_SLACK, "radians"),
+}
+
+
+def check_packet(packet: np.ndarray, path: Path) -> None:
+    """Refuse a packet whose values cannot be a real pose: a non-finite field, or a pose field out of range.
+
+    A nan or inf would otherwise flow silently into the ego poses (a nan
+    latitude at frame 0 moves every world trajectory) and change the labels.
+    """
+    bad = np.flatnonzero(~np.isfinite(packet))
+    if len(bad):
+        name = OXTS_FIELDS[bad[0]]
+        raise KittiFormatError(f"OXTS field '{name}' is {packet[bad[0]]}: every field must be a finite number", path)
+    for name, (low, high, unit) in FIELD_RANGES.items():
+        value = packet[FIELD_INDEX[name]]
+        inside = low < value < high if name == "lat" else low <= value <= high
+        if not inside:
+            raise KittiFormatError(
+                f"OXTS field '{name}' is {value:g}, outside its physical range {low:g}..{high:g} ({unit})", path
+            )
 
 
 def read_oxts(oxts_dir: Path, count: int | None = None) -> np.ndarray:
@@ -88,6 +123,8 @@ def read_timestamps(path: Path) -> np.ndarray:
         lines = path.read_text().splitlines()
     except FileNotFoundError:
         raise KittiFormatError("timestamps file is missing", path) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise KittiFormatError(f"cannot read timestamps file: {getattr(exc, 'strerror', None) or exc}", path) from None
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:

@@ -115,6 +115,8 @@ def read_tracklets(path: Path) -> list[Tracklet]:
         raise KittiFormatError("tracklet file is missing", path) from None
     except ET.ParseError as exc:
         raise KittiFormatError(f"tracklet XML is malformed ({exc})", path) from None
+    except OSError as exc:
+        raise KittiFormatError(f"cannot read tracklet file: {exc.strerror or exc}", path) from None
     container = root.find("tracklets")
     if container is None:
         raise KittiFormatError("no <tracklets> element (not a KITTI tracklet file)", path)
