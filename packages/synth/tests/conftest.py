@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -41,11 +42,22 @@ def noisy_root(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def digest() -> Callable[[Path], dict[str, str]]:
-    """A tree as {relative path: sha256} of every file under it, to compare two runs file for file."""
+    """A tree as {relative path: sha256} of every file under it, to compare two runs file for file.
+
+    The sidecar's ``provenance.code`` (the checkout's commit and dirty flag) is left out of its hash: in a
+    shared checkout the commit can move between two runs of one test; everything else is compared as written.
+    """
+
+    def content(path: Path) -> bytes:
+        if path.name != "ground_truth.json":
+            return path.read_bytes()
+        truth = json.loads(path.read_text())
+        truth["provenance"].pop("code", None)
+        return json.dumps(truth, indent=1).encode()
 
     def tree(root: Path) -> dict[str, str]:
         return {
-            str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            str(p.relative_to(root)): hashlib.sha256(content(p)).hexdigest()
             for p in sorted(Path(root).rglob("*"))
             if p.is_file()
         }

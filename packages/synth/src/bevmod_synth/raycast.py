@@ -117,12 +117,17 @@ def intersect(kind: int, origin: np.ndarray, dirs: np.ndarray, half: np.ndarray)
 
 
 def _box(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
+    # slabs one axis at a time (a max over columns is much slower than over three arrays; the values are the same);
     # a ray parallel to a slab gets a huge finite slope instead of inf, so no nan appears
-    inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
-    t1 = (-half - o) * inv
-    t2 = (half - o) * inv
-    near = np.minimum(t1, t2).max(axis=1)
-    far = np.maximum(t1, t2).min(axis=1)
+    near, far = None, None
+    for k in range(3):
+        dk = d[:, k]
+        inv = 1.0 / np.where(np.abs(dk) < 1e-12, 1e-12, dk)
+        t1 = (-half[k] - o[k]) * inv
+        t2 = (half[k] - o[k]) * inv
+        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+        near = lo if near is None else np.maximum(near, lo)
+        far = hi if far is None else np.minimum(far, hi)
     return np.where((far >= near) & (near > 0), near, np.inf)
 
 
@@ -156,7 +161,10 @@ def _ellipsoid(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
 
 
 def local_normals(kind: int, p: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Outward normals (local frame) at local surface points ``p`` (N, 3)."""
+    """Outward normals (local frame) at local surface points ``p`` (N, 3) of solids of half extents ``half``.
+
+    ``half`` is one solid's (3,) or each point's own (N, 3).
+    """
     if kind == Kind.BOX:
         rel = np.abs(p) / half
         axis = np.argmax(rel, axis=1)
@@ -164,7 +172,7 @@ def local_normals(kind: int, p: np.ndarray, half: np.ndarray) -> np.ndarray:
         n[np.arange(len(p)), axis] = np.sign(p[np.arange(len(p)), axis])
         return n
     if kind == Kind.CYLINDER:
-        on_cap = np.abs(np.abs(p[:, 2]) - half[2]) < 1e-6 * max(half[2], 1.0) + 1e-7
+        on_cap = np.abs(np.abs(p[:, 2]) - half[..., 2]) < 1e-6 * np.maximum(half[..., 2], 1.0) + 1e-7
         n = np.stack([p[:, 0], p[:, 1], np.zeros(len(p))], axis=1)
         n[on_cap] = [0.0, 0.0, 1.0]
         n[on_cap, 2] = np.sign(p[on_cap, 2])

@@ -18,9 +18,17 @@ from bevmod_synth.road import CrossSection, Road
 _TABLE = np.random.default_rng(20110926).random(1 << 16)
 
 
+_HX, _HY, _HSEED = 73856093, 19349663, 83492791  # the lattice hash's multipliers
+
+
 def hash01(ix: np.ndarray, iy: np.ndarray, seed: int) -> np.ndarray:
     """A uniform value in [0, 1) per integer lattice point."""
-    h = (ix.astype(np.int64) * 73856093) ^ (iy.astype(np.int64) * 19349663) ^ (seed * 83492791)
+    return _lookup(ix.astype(np.int64) * _HX, iy.astype(np.int64) * _HY, seed * _HSEED)
+
+
+def _lookup(hx: np.ndarray, hy: np.ndarray, hseed: int) -> np.ndarray:
+    """`hash01` from its products: a cell's neighbour is one multiplier more (int64 wraps alike either way)."""
+    h = hx ^ hy ^ hseed
     h ^= h >> 15
     return _TABLE[h & 0xFFFF]
 
@@ -31,8 +39,11 @@ def noise(x: np.ndarray, y: np.ndarray, cell: float, seed: int) -> np.ndarray:
     ix, iy = np.floor(fx), np.floor(fy)
     tx, ty = fx - ix, fy - iy
     tx, ty = tx * tx * (3 - 2 * tx), ty * ty * (3 - 2 * ty)
-    v00, v10 = hash01(ix, iy, seed), hash01(ix + 1, iy, seed)
-    v01, v11 = hash01(ix, iy + 1, seed), hash01(ix + 1, iy + 1, seed)
+    # the four corners' hashes from one cast and product per axis (the same values as hash01 of each corner)
+    hx0, hy0 = ix.astype(np.int64) * _HX, iy.astype(np.int64) * _HY
+    hx1, hy1, hseed = hx0 + _HX, hy0 + _HY, seed * _HSEED
+    v00, v10 = _lookup(hx0, hy0, hseed), _lookup(hx1, hy0, hseed)
+    v01, v11 = _lookup(hx0, hy1, hseed), _lookup(hx1, hy1, hseed)
     return (v00 * (1 - tx) + v10 * tx) * (1 - ty) + (v01 * (1 - tx) + v11 * tx) * ty
 
 
@@ -72,37 +83,72 @@ class Ground:
         s, d = self.road.to_road(x, y)
         return ground_albedo(s, d, self.road.section, self.crossing_s, seed)
 
+    def reflectance(self, x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
+        """`albedo`'s reflectance alone, the same values, without the colour's textures (the Velodyne's need)."""
+        s, d = self.road.to_road(x, y)
+        zones = _Zones.of(s, d, self.road.section, self.crossing_s)
+        grain = fbm(s[zones.asphalt], d[zones.asphalt], 0.6, seed, 3)  # where no zone sets its own value
+        return zones.reflectance(grain)
+
+
+@dataclass(frozen=True)
+class _Zones:
+    """Where each kind of ground surface is, for points at road coordinates (s, d)."""
+
+    bike: np.ndarray
+    kerb: np.ndarray
+    pave: np.ndarray
+    green: np.ndarray
+    paint: np.ndarray
+
+    @classmethod
+    def of(cls, s: np.ndarray, d: np.ndarray, sec: CrossSection, crossing_s: float | None) -> _Zones:
+        a = np.abs(d)
+        no_bike = np.zeros(len(a), dtype=bool)
+        return cls(
+            bike=(a > sec.lanes_edge) & (a <= sec.bike_edge) if sec.bike_lane > 0 else no_bike,
+            kerb=(a > sec.road_edge) & (a <= sec.road_edge + sec.kerb),
+            pave=(a > sec.road_edge + sec.kerb) & (a <= sec.pavement_edge),
+            green=a > sec.pavement_edge,
+            paint=_markings(s, d, sec, crossing_s),
+        )
+
+    @property
+    def asphalt(self) -> np.ndarray:
+        """Points whose reflectance comes from the asphalt's grain (the bike lane's included)."""
+        return ~(self.kerb | self.pave | self.green | self.paint)
+
+    def reflectance(self, asphalt_grain: np.ndarray) -> np.ndarray:
+        """Velodyne reflectance, given the grain at the `asphalt` points."""
+        reflect = np.empty(len(self.kerb))
+        reflect[self.asphalt] = 0.12 + 0.08 * asphalt_grain
+        reflect[self.kerb] = 0.3
+        reflect[self.pave] = 0.25
+        reflect[self.green] = 0.35
+        reflect[self.paint] = 0.7
+        return reflect
+
 
 def ground_albedo(
     s: np.ndarray, d: np.ndarray, sec: CrossSection, crossing_s: float | None, seed: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """RGB albedo and Velodyne reflectance of the ground at road coordinates (s, d)."""
-    a = np.abs(d)
+    zones = _Zones.of(s, d, sec, crossing_s)
     grain = fbm(s, d, 0.6, seed, 3)
     fine = noise(s, d, 0.07, seed + 11)
     colour = ASPHALT * (0.82 + 0.25 * grain + 0.10 * fine)[:, None]
     colour *= (0.94 + 0.1 * noise(s, d, 7.0, seed + 5))[:, None]  # patches of newer and older asphalt
-    reflect = 0.12 + 0.08 * grain
-    if sec.bike_lane > 0:
-        bike = (a > sec.lanes_edge) & (a <= sec.bike_edge)
-        colour[bike] = BIKE_LANE * (0.85 + 0.25 * grain[bike])[:, None]
-    kerb = (a > sec.road_edge) & (a <= sec.road_edge + sec.kerb)
-    colour[kerb] = KERB * (0.85 + 0.2 * fine[kerb])[:, None]
-    reflect[kerb] = 0.3
-    pave = (a > sec.road_edge + sec.kerb) & (a <= sec.pavement_edge)
+    colour[zones.bike] = BIKE_LANE * (0.85 + 0.25 * grain[zones.bike])[:, None]
+    colour[zones.kerb] = KERB * (0.85 + 0.2 * fine[zones.kerb])[:, None]
     # 30 cm slabs with darker joints
     joint = (np.mod(s, 0.3) < 0.015) | (np.mod(d, 0.3) < 0.015)
     slab = PAVEMENT * (0.88 + 0.18 * hash01(np.floor(s / 0.3), np.floor(d / 0.3), seed + 3) + 0.06 * fine)[:, None]
     slab[joint] *= 0.75
-    colour[pave] = slab[pave]
-    reflect[pave] = 0.25
-    green = a > sec.pavement_edge
+    colour[zones.pave] = slab[zones.pave]
+    green = zones.green
     colour[green] = GRASS * (0.7 + 0.5 * fbm(s[green], d[green], 0.4, seed + 9, 2))[:, None]
-    reflect[green] = 0.35
-    paint = _markings(s, d, sec, crossing_s)
-    colour[paint] = MARKING * (0.9 + 0.1 * fine[paint])[:, None]
-    reflect[paint] = 0.7
-    return colour, reflect
+    colour[zones.paint] = MARKING * (0.9 + 0.1 * fine[zones.paint])[:, None]
+    return colour, zones.reflectance(grain[zones.asphalt])
 
 
 def _markings(s: np.ndarray, d: np.ndarray, sec: CrossSection, crossing_s: float | None) -> np.ndarray:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from bevmod_synth.objects import REFLECTANCE, Material
-from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, groups, local_normals, rotate
+from bevmod_synth.raycast import GROUND, NO_HIT, Primitives, cast, local_normals, rotate
 from bevmod_synth.textures import Ground
 
 ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.87, -24.8, 32)])
@@ -21,6 +21,7 @@ AZIMUTH_STEP_DEG = 0.18
 MAX_RANGE_M = 120.0
 RANGE_NOISE_M = 0.02
 DROPOUT = 0.02
+_REFLECTANCE = np.array([REFLECTANCE.get(Material(m), np.nan) for m in range(max(Material) + 1)])  # by material value
 
 
 class Velodyne:
@@ -48,24 +49,33 @@ class Velodyne:
         keep = (hits.prim != NO_HIT) & (hits.t < MAX_RANGE_M)
         rng = np.random.default_rng(np.random.SeedSequence(list(seed)))
         keep &= rng.random(keep.shape) >= DROPOUT
-        t_true = hits.t[keep]
-        prim = hits.prim[keep]
-        map_dirs = dirs[keep]
+        rays = np.flatnonzero(keep)  # the returns, as flat ray indices: take() is several times faster than a mask
+        t_true = hits.t.reshape(-1)[rays]
+        prim = hits.prim.reshape(-1)[rays]
+        map_dirs = np.take(dirs.reshape(-1, 3), rays, axis=0)
         points_map = origin + t_true[:, None] * map_dirs
         reflect = np.empty(len(t_true))
-        for label, idx in groups(prim):
-            if label == GROUND:
-                _, r = ground.albedo(points_map[idx, 0], points_map[idx, 1], texture_seed)
-                reflect[idx] = r * (0.4 + 0.6 * np.abs(map_dirs[idx, 2]))
-                continue
-            Rp, cp = prims.rotation[label], prims.centre[label]
-            local = rotate(points_map[idx] - cp, Rp.T)
-            n = rotate(local_normals(int(prims.kind[label]), local, prims.half[label]), Rp)
+        on_ground = np.flatnonzero(prim == GROUND)
+        r = ground.reflectance(points_map[on_ground, 0], points_map[on_ground, 1], texture_seed)  # not its colour
+        reflect[on_ground] = r * (0.4 + 0.6 * np.abs(map_dirs[on_ground, 2]))
+        # solids a kind at a time, each point with its own solid's pose and size
+        on_solid = np.flatnonzero(prim >= 0)
+        for kind in np.unique(prims.kind[prim[on_solid]]):
+            idx = on_solid[prims.kind[prim[on_solid]] == kind]
+            p = prim[idx]
+            Rp = prims.rotation[p]
+            local = np.einsum("nj,nji->ni", points_map[idx] - prims.centre[p], Rp)
+            n = np.einsum("nj,nij->ni", local_normals(int(kind), local, prims.half[p]), Rp)
             incidence = np.abs(np.einsum("ij,ij->i", n, map_dirs[idx]))
-            reflect[idx] = REFLECTANCE[Material(int(prims.material[label]))] * (0.5 + 0.5 * incidence)
+            reflect[idx] = _REFLECTANCE[prims.material[p]] * (0.5 + 0.5 * incidence)
         reflect = np.clip(reflect + rng.normal(0, 0.02, len(reflect)), 0.0, 0.99)
-        xyz = self.dirs[keep] * (t_true + rng.normal(0, RANGE_NOISE_M, len(t_true)))[:, None]
-        return np.c_[xyz, reflect].astype(np.float32)
+        scan = np.empty((len(rays), 4), dtype=np.float32)
+        scan[:, :3] = (
+            np.take(self.dirs.reshape(-1, 3), rays, axis=0)
+            * (t_true + rng.normal(0, RANGE_NOISE_M, len(t_true)))[:, None]
+        )
+        scan[:, 3] = reflect
+        return scan
 
     def _windows(self, corners_velo: np.ndarray) -> list[list[tuple[int, int, int, int]]]:
         """Per solid, the (beam, column) windows its bounding box can cover, split at the seam behind."""
