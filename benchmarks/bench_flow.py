@@ -32,7 +32,7 @@ import numpy as np
 from bevmod_core.flowcache import CHUNK_FILTERS, FlowCacheReader
 from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig, flow_cache
-from bevmod_flow.stage import default_workers, flow_frames
+from bevmod_flow.plan import default_workers, flow_frames
 
 COMPRESSIONS: dict[str, dict[str, Any]] = {
     "none": {},

@@ -84,7 +84,22 @@ def test_bad_images_are_config_errors():
     with pytest.raises(ConfigError, match="differ in size"):
         compute_flow(image, np.zeros((32, 40, 3), np.uint8))
     with pytest.raises(ConfigError, match="RGB uint8"):
-        compute_flow(image[..., 0], image[..., 0])
+        compute_flow(image.astype(np.float32), image.astype(np.float32))
+    with pytest.raises(ConfigError, match="RGB uint8"):
+        compute_flow(image[..., :2], image[..., :2])
+
+
+def test_a_grey_frame_is_taken_as_its_prepared_form():
+    """The stage converts each frame to grey once (`prepare`) and gives the backends that: the flow is the same."""
+    rng = np.random.default_rng(0)
+    a = cv2.GaussianBlur(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), (0, 0), 2)
+    b = np.roll(a, 2, axis=1)
+    for backend in ("dis", "farneback"):
+        config = FlowConfig(backend=backend)
+        made = config.make_backend()
+        grey_a, grey_b = made.prepare(a), made.prepare(b)
+        assert grey_a.ndim == 2
+        np.testing.assert_array_equal(made(grey_a, grey_b), compute_flow(a, b, config))
 
 
 class _ConstantFlow:

@@ -17,9 +17,10 @@ import pytest
 from flow_frames import SlidingTexture
 
 from bevmod_core.errors import InputError, StaleArtifactError
-from bevmod_core.flowcache import FlowCacheReader, FlowCacheWriter
+from bevmod_core.flowcache import FlowCacheReader
+from bevmod_core.provenance import sha256_file
 from bevmod_flow import FlowConfig, compute_flow, flow_cache_from
-from bevmod_flow.stage import flow_frames, plan_segments
+from bevmod_flow.plan import flow_frames, plan_segments
 
 DRIVE_A, DRIVE_B = "2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"
 
@@ -138,7 +139,7 @@ def test_bad_inputs_are_one_clear_line(tmp_path):
         run(tmp_path / "flow.h5", source=single)
     blocker = tmp_path / "a_file"
     blocker.write_text("")
-    with pytest.raises(InputError, match="cannot write the output"):
+    with pytest.raises(InputError, match="is an existing file, not a folder"):
         run(blocker / "flow.h5")
     with pytest.raises(InputError, match="is a folder"):
         run(tmp_path)
@@ -191,35 +192,46 @@ def test_kill_9_then_rerun_equals_an_uninterrupted_run(tmp_path, stop_after_part
     assert_same_cache(out, tmp_path / "reference.h5")
 
 
-def test_damaged_working_files_are_detected_and_recomputed(tmp_path):
+class Log:
+    """A progress that keeps what the stage logs."""
+
+    def __init__(self):
+        self.messages: list[str] = []
+
+    def start(self, key, description, total):
+        pass
+
+    def advance(self, key, steps=1):
+        pass
+
+    def log(self, message):
+        self.messages.append(message)
+
+
+def test_damaged_working_files_are_discarded_with_a_line_and_recomputed(tmp_path):
     out = tmp_path / "flow.h5"
     source = partial(SlidingTexture, **KILL_SOURCE)
-    parts = _partial_run(tmp_path, out, stop_after_parts=4)
+    parts = _partial_run(tmp_path, out, stop_after_parts=5)
     kept = sorted(parts.glob("part-*.h5"))
-    truncated = kept[0]
+    flipped, truncated, unreadable = kept[0], kept[1], kept[2]
+    data = bytearray(flipped.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte of a field: the file still opens, its checksum does not match
+    flipped.write_bytes(bytes(data))
     truncated.write_bytes(truncated.read_bytes()[: truncated.stat().st_size // 2])
-    (parts / "part-0001-0000000029-0000000030.h5").write_bytes(os.urandom(4096))
+    # Garbage whose checksum record matches: verified, then unreadable as a cache file.
+    unreadable.write_bytes(os.urandom(4096))
+    (parts / (unreadable.name + ".sha256")).write_text(f"{sha256_file(unreadable)}  {unreadable.name}\n")
+    (parts / "part-0001-0000000029-0000000030.h5").write_bytes(os.urandom(4096))  # no checksum record
     (parts / ".part-0000-0000000001-0000000002.h5.123.partial").write_bytes(b"half a file")
     (parts / "merged.h5.partial").write_bytes(b"a merge killed halfway")
-    with FlowCacheReader(kept[1]) as part:
-        provenance = part.provenance
-    with FlowCacheWriter(parts / "part-0001-0000000027-0000000028.h5", provenance) as unfinished:
-        unfinished.add_drive(DRIVE_B, [27, 28], (256, 192), (256, 192))
-        unfinished.write(DRIVE_B, 27, np.zeros((192, 256, 2)))  # never committed: not done
-    messages = []
-
-    class Log:
-        def start(self, key, description, total):
-            pass
-
-        def advance(self, key, steps=1):
-            pass
-
-        def log(self, message):
-            messages.append(message)
-
-    run(out, source=source, workers=2, segment_frames=2, progress=Log())
-    assert sum("discarding an unreadable partial file" in m for m in messages) == 2
+    log = Log()
+    summary = run(out, source=source, workers=2, segment_frames=2, progress=log)
+    said = "\n".join(log.messages)
+    assert f"discarding part {flipped}: its bytes do not match the checksum recorded" in said
+    assert f"discarding part {truncated}: its bytes do not match the checksum recorded" in said
+    assert f"discarding part {unreadable}: it is not a readable part" in said
+    assert "part-0001-0000000029-0000000030.h5: it has no checksum record" in said
+    assert summary.reused == 2 * (len(kept) - 3)
     run(tmp_path / "reference.h5", source=source, segment_frames=5)
     assert_same_cache(out, tmp_path / "reference.h5")
     assert not parts.exists()

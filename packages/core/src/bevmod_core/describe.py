@@ -107,8 +107,11 @@ def describe_hdf5(path: Path) -> dict[str, Any]:
                 }
                 for name, g in f.items()
             }
-    except OSError as exc:
-        raise InputError(f"not a readable HDF5 file ({exc})", path) from None
+    # Damaged metadata surfaces from HDF5 as any of these (a garbled group header as RuntimeError, a
+    # garbled attribute as OSError or a decoding error): all mean the file cannot be described.
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
+        text = " ".join(str(exc).split())  # HDF5's messages can span lines
+        raise InputError(f"not a readable HDF5 file ({type(exc).__name__}: {text})", path) from None
     return {"hdf5": str(path), "attributes": attrs, "groups": groups}
 
 

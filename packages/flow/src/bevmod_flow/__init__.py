@@ -23,7 +23,8 @@ from bevmod_flow.backends import (
 )
 from bevmod_flow.colour import flow_to_rgb
 from bevmod_flow.middlebury import endpoint_error, read_flo, write_flo
-from bevmod_flow.stage import FlowCacheSummary, FrameSource, flow_cache, flow_cache_from
+from bevmod_flow.plan import FrameSource, Shard
+from bevmod_flow.stage import FlowCacheSummary, flow_cache, flow_cache_from
 
 __all__ = [
     "BACKENDS",
@@ -34,6 +35,7 @@ __all__ = [
     "FlowCacheSummary",
     "FlowConfig",
     "FrameSource",
+    "Shard",
     "compute_flow",
     "endpoint_error",
     "flow_cache",

@@ -23,6 +23,10 @@ from bevmod_core.errors import ConfigError
 
 
 class FlowBackend(Protocol):
+    """A flow method. It may also have ``prepare(rgb)``: the part of its work that depends on one frame only (grey
+    conversion for the OpenCV backends), which the stage runs once per frame, ahead of the flow, and whose
+    result the backend then takes in place of the RGB frame."""
+
     name: str
 
     @property
@@ -34,8 +38,13 @@ class FlowBackend(Protocol):
 
 
 def _gray(rgb: np.ndarray) -> np.ndarray:
+    """Grey uint8 of an RGB frame; a grey frame (already prepared) passes as it is."""
+    if rgb.ndim == 2 and rgb.dtype == np.uint8:
+        return rgb
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ConfigError(f"flow needs RGB uint8 images of shape (H, W, 3), got {rgb.dtype} {rgb.shape}")
+        raise ConfigError(
+            f"flow needs RGB uint8 images of shape (H, W, 3) (or grey (H, W)), got {rgb.dtype} {rgb.shape}"
+        )
     return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
 
 
@@ -112,6 +121,8 @@ class DISFlow:
         dis.setUseSpatialPropagation(bool(p["use_spatial_propagation"]))
         self.opencv = dis  # the configured cv2.DISOpticalFlow, for timing the bare call
 
+    prepare = staticmethod(_gray)
+
     def __call__(self, prev_rgb: np.ndarray, next_rgb: np.ndarray) -> np.ndarray:
         _check_pair(prev_rgb, next_rgb)
         return self.opencv.calc(_gray(prev_rgb), _gray(next_rgb), None)  # type: ignore[call-overload]  # the stubs omit None
@@ -149,6 +160,8 @@ class FarnebackFlow:
 
     def __init__(self, preset: str = DEFAULT_PRESET, **overrides: Any):
         self.params = _resolve(self.name, self.PRESETS, preset, overrides)
+
+    prepare = staticmethod(_gray)
 
     def __call__(self, prev_rgb: np.ndarray, next_rgb: np.ndarray) -> np.ndarray:
         _check_pair(prev_rgb, next_rgb)
@@ -261,9 +274,16 @@ def resize_for_flow(rgb: np.ndarray, scale: float) -> np.ndarray:
     return cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
 
 
+def prepare_frame(backend: FlowBackend, rgb: np.ndarray, scale: float) -> np.ndarray:
+    """One frame as ``backend`` takes it: resized to ``scale``, then its ``prepare`` (if it has one)."""
+    prepare = getattr(backend, "prepare", None)
+    resized = resize_for_flow(rgb, scale)
+    return prepare(resized) if prepare is not None else resized
+
+
 def flow_at_scale(backend: FlowBackend, prev_rgb: np.ndarray, next_rgb: np.ndarray, scale: float) -> np.ndarray:
     """``backend`` on both images resized to ``scale``: float32 (h, w, 2), u, v in pixels of the resized grid."""
-    return backend(resize_for_flow(prev_rgb, scale), resize_for_flow(next_rgb, scale))
+    return backend(prepare_frame(backend, prev_rgb, scale), prepare_frame(backend, next_rgb, scale))
 
 
 def compute_flow(prev_rgb: np.ndarray, next_rgb: np.ndarray, config: FlowConfig | None = None) -> np.ndarray:
