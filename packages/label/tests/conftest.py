@@ -41,3 +41,26 @@ def labelled_sample(kitti_sample: Path, tmp_path_factory: pytest.TempPathFactory
     out = tmp_path_factory.mktemp("labels") / "sample.mcap"
     label_kitti(kitti_sample, out)
     return out
+
+
+SYNTH_SIZE = (310, 94)
+
+
+@pytest.fixture(scope="session")
+def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two synthetic drives of 12 frames with Velodyne scans and exact tracklets (annotation noise 0); read only."""
+    from bevmod_synth import SynthConfig, generate
+
+    root = tmp_path_factory.mktemp("synth") / "kitti"
+    generate(root, SynthConfig(drives=2, frames=12, seed=5, image_size=SYNTH_SIZE, annotation_noise=0))
+    return root
+
+
+def synth_copy(synth_root: Path, target: Path, copies: int = 0) -> Path:
+    """A writable copy of ``synth_root``, plus ``copies`` more drives copied from its first (numbers 0101, 0102, ...)."""
+    shutil.copytree(synth_root, target)
+    date = next(p for p in target.iterdir() if p.is_dir())
+    first = sorted(p for p in date.iterdir() if p.is_dir())[0]
+    for k in range(copies):
+        shutil.copytree(first, date / f"{date.name}_drive_{101 + k:04d}_sync")
+    return target

@@ -135,14 +135,30 @@ class InterruptAt(NullProgress):
                 raise KeyboardInterrupt
 
 
-@pytest.mark.parametrize(("key", "n"), [(DRIVE, 1), (DRIVE, 60), ("merge", 1)])
-def test_an_interrupted_run_leaves_nothing_and_a_rerun_completes(sample_copy, tmp_path, key, n):
+class Logged(NullProgress):
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+
+    def log(self, message: str) -> None:
+        self.lines.append(message)
+
+
+@pytest.mark.parametrize(("key", "n", "parts_kept"), [(DRIVE, 1, 0), (DRIVE, 60, 0), ("merge", 1, 1)])
+def test_an_interrupted_run_leaves_no_output_and_a_rerun_completes(sample_copy, tmp_path, key, n, parts_kept):
+    """Interrupted while labelling: nothing is left. Interrupted while merging: only the finished part, reused."""
     out_dir = tmp_path / "out"
     out_dir.mkdir()
     with pytest.raises(KeyboardInterrupt):
         label_kitti(sample_copy, out_dir / "labels.mcap", progress=InterruptAt(key, n))
-    assert list(out_dir.iterdir()) == []  # neither the output nor a temporary file or part folder
-    label_kitti(sample_copy, out_dir / "labels.mcap")
+    parts = out_dir / "labels.mcap.parts"
+    assert [p.name for p in out_dir.iterdir()] == (["labels.mcap.parts"] if parts_kept else [])
+    if parts_kept:  # the finished drive's part and its checksum record, no temporary file
+        kept = sorted(p.name for p in parts.iterdir() if not p.name.startswith("lock"))
+        assert len(kept) == 2 and kept[0].startswith(DRIVE) and kept[1] == kept[0] + ".sha256", kept
+    log = Logged()
+    summary = label_kitti(sample_copy, out_dir / "labels.mcap", progress=log)
+    assert summary.reused == ([DRIVE] if parts_kept else [])
+    assert [p.name for p in out_dir.iterdir()] == ["labels.mcap"]  # the parts folder is gone after the merge
     with LabelsReader(out_dir / "labels.mcap") as labels:
         assert len(labels.frames) == 108
 
@@ -179,4 +195,6 @@ def test_interrupting_the_pool_leaves_nothing(two_drives, tmp_path):
     out_dir.mkdir()
     with pytest.raises(KeyboardInterrupt):
         label_kitti(root, out_dir / "labels.mcap", workers=2, progress=InterruptAt(DRIVE, 5))
-    assert list(out_dir.iterdir()) == []
+    assert not (out_dir / "labels.mcap").exists()
+    left = [p.name for p in out_dir.rglob("*")]
+    assert not [name for name in left if name.endswith(".partial")], left  # no half-written file anywhere

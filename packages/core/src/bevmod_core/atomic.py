@@ -137,17 +137,20 @@ def atomic_path(target: Path, needed_bytes: int | None = None) -> Iterator[Path]
 
 
 @contextlib.contextmanager
-def exclusive_lock(lock_file: Path, command: str, output: Path) -> Iterator[None]:
+def exclusive_lock(lock_file: Path, command: str, output: Path, shared: bool = False) -> Iterator[None]:
     """Hold an exclusive lock on ``lock_file`` for the block; a second writer gets one line and exit 1.
 
     The kernel drops a ``flock`` when its process dies, so a killed run never
-    leaves the lock held, and a stale lock file is harmless.
+    leaves the lock held, and a stale lock file is harmless. ``shared``: a
+    shared lock instead, which many holders may have at once but never beside
+    an exclusive one (shards of one output share the folder's lock; the run
+    that merges them holds it alone).
     """
     lock_file = Path(lock_file)
     writable_folder(lock_file.parent)
     with output_errors(lock_file), open(lock_file, "a") as handle:
         try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(handle, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
             raise InputError(
                 f"another `bevmod {command}` is writing this output",

@@ -36,7 +36,12 @@ class PartsFolder:
         log: Callable[[str], None] = lambda message: None,
         lock_name: str = LOCK_NAME,
     ):
-        """``lock_name``: shards of one output working side by side each hold their own lock (e.g. ``lock-2-of-4``)."""
+        """``lock_name``: shards of one output working side by side each hold their own lock (e.g. ``lock-2-of-4``).
+
+        A shard also holds a shared lock on the folder's main lock, so that the
+        run that merges the shards (which holds the main lock alone) never
+        starts while a shard is writing, and no shard starts while it merges.
+        """
         self.output = Path(output)
         self.folder = self.output.with_name(self.output.name + ".parts")
         self.command = command
@@ -47,7 +52,13 @@ class PartsFolder:
     def __enter__(self) -> PartsFolder:
         writable_folder(self.folder, "parts folder")
         stack = contextlib.ExitStack()
-        stack.enter_context(exclusive_lock(self.folder / self.lock_name, self.command, self.output))
+        try:
+            if self.lock_name != LOCK_NAME:
+                stack.enter_context(exclusive_lock(self.folder / LOCK_NAME, self.command, self.output, shared=True))
+            stack.enter_context(exclusive_lock(self.folder / self.lock_name, self.command, self.output))
+        except BaseException:
+            stack.close()
+            raise
         self._lock = stack
         if self.lock_name == LOCK_NAME:  # alone on the folder: temporary files are a killed run's leftovers
             for leftover in self.folder.glob("*.partial"):

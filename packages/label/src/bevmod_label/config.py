@@ -25,6 +25,7 @@ class LabelConfig:
     static_track_extent_m: float = 1.0  # a track whose smoothed path fits in this many metres is static throughout
     short_track_displacement_m: float = 0.5  # a track shorter than the window moves only if it covers this much
     near_plane_m: float = 0.1  # the camera's near plane for the field-of-view test and front-view projection
+    depth: bool = True  # project each Velodyne scan into camera 2 (/camera/depth), where the drive has scans
 
     def __post_init__(self) -> None:
         unknown = [c for c in self.classes if c not in OBJECT_TYPES]

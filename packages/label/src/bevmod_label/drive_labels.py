@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -13,8 +12,11 @@ import cv2
 import numpy as np
 
 from bevmod_core import foxglove
+from bevmod_core.depth import depth_message, sparse_depth
+from bevmod_core.errors import InputError
 from bevmod_core.geometry import make_transform
 from bevmod_core.kitti import KittiDrive, Tracklet
+from bevmod_core.kitti.drive import png_size, verify_png
 from bevmod_core.labels import (
     FRAME_CAMERA,
     FRAME_IMU,
@@ -22,17 +24,17 @@ from bevmod_core.labels import (
     FRAME_WORLD,
     TOPIC_BEV,
     TOPIC_CALIBRATION,
+    TOPIC_DEPTH,
     TOPIC_FRONT_VIEW,
     TOPIC_IMAGE,
     TOPIC_OBJECTS,
     TOPIC_RECORDS,
     TOPIC_TF,
 )
-from bevmod_core.provenance import sha256_file
 from bevmod_label.boxes import ObjectBox, fov_half_planes, grid_half_planes, object_box, overlaps
 from bevmod_label.config import LabelConfig
 from bevmod_label.masks import bev_layers, front_view_map
-from bevmod_label.mcap_out import DriveChannels, open_part
+from bevmod_label.mcap_out import PART_METADATA, DriveChannels, open_part
 from bevmod_label.motion import decide_motion, world_positions
 from bevmod_label.overrides import Override, override_mask
 from bevmod_label.stats import ClassCounts
@@ -63,6 +65,30 @@ class DriveResult:
     counts: ClassCounts
     overrides_applied: dict[int, int] = field(default_factory=dict)  # override number -> object-frames set
     decisions: list[dict[str, Any]] = field(default_factory=list)  # one per track: the README's per-track table
+    depth_frames: int = 0  # frames with a LiDAR depth map (0: no Velodyne scans, or depth off)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able; stored in the drive's part so that a rerun can reuse the part without relabelling."""
+        return {
+            "drive": self.drive,
+            "frames": self.frames,
+            "frames_with_image": self.frames_with_image,
+            "tracks": self.tracks,
+            "camera": self.camera,
+            "content_sha256": self.content_sha256,
+            "counts": sorted([c, m, n] for (c, m), n in self.counts.counts.items()),
+            "overrides_applied": sorted([k, n] for k, n in self.overrides_applied.items()),
+            "decisions": self.decisions,
+            "depth_frames": self.depth_frames,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DriveResult:
+        counts = ClassCounts()
+        for c, m, n in data["counts"]:
+            counts.counts[(c, bool(m))] = n
+        values = dict(data, counts=counts, overrides_applied={int(k): n for k, n in data["overrides_applied"]})
+        return cls(**values)
 
 
 def decide_tracks(
@@ -94,11 +120,19 @@ def label_drive(
     config: LabelConfig,
     overrides: list[tuple[int, Override]],
     part_path: Path,
+    content_sha256: str,
     advance: Callable[[int], None] = lambda steps: None,
 ) -> DriveResult:
-    """Write every frame of ``drive`` into the part MCAP at ``part_path``; the drive must pass `check_drive`."""
+    """Write every frame of ``drive`` into the part MCAP at ``part_path``; the drive must pass `check_drive`.
+
+    Every camera frame is decoded on the way (a damaged PNG is an `InputError`
+    naming it); where ``config.depth`` and the frame has a Velodyne scan, its
+    sparse depth goes on ``/camera/depth``. ``content_sha256`` is the drive's
+    `bevmod_label.drive_parts.content_sha256`, recorded with the result.
+    """
     calib = drive.calibration
-    size = drive.image_size(2) or calib.image_size(2)
+    image_frames = set(drive.image_frames(2))
+    size = png_size(drive.image_path(min(image_frames), 2)) if image_frames else calib.image_size(2)
     P = calib.P_cam2(size)
     T_cam2_velo = calib.T_cam2_velo
     fov = fov_half_planes(P, size[0], config.near_plane_m)
@@ -106,15 +140,14 @@ def label_drive(
     tracks, applied = decide_tracks(drive, config, overrides)
     present = _tracks_per_frame(drive.tracklets, drive.num_frames)
     stamps = drive.frame_timestamps_ns()
-    image_frames = set(drive.image_frames(2))
-    hasher = _DriveHasher(drive)
+    scan_frames = set(drive.velodyne_frames()) if config.depth else set()
     counts = ClassCounts()
     T_cam_grid = foxglove.T_camera_grid(config.grid)
     static_tf = [(FRAME_IMU, FRAME_VELODYNE, calib.T_imu_velo), (FRAME_VELODYNE, FRAME_CAMERA, calib.T_velo_cam2)]
 
     with open(part_path, "wb") as stream:
         writer = open_part(stream)
-        channels = DriveChannels(writer, drive.name)
+        channels = DriveChannels(writer, drive.name, depth=bool(scan_frames))
         for frame in range(drive.num_frames):
             ns = int(stamps[frame])
 
@@ -145,8 +178,13 @@ def label_drive(
             )
             if frame in image_frames:
                 data = drive.image_bytes(frame, 2)
-                hasher.add(drive.image_path(frame, 2), data)
+                _check_frame(drive.image_path(frame, 2), data, size)
                 put(TOPIC_IMAGE, foxglove.compressed_image(ns, FRAME_CAMERA, data, "png").SerializeToString())
+            if frame in scan_frames:
+                put(
+                    TOPIC_DEPTH,
+                    depth_message(ns, FRAME_CAMERA, sparse_depth(drive.velodyne(frame), T_cam2_velo, P, size)),
+                )
             put(TOPIC_OBJECTS, _scene(ns, boxes, objects).SerializeToString())
             layers = bev_layers(masks_boxes, masks_moving, config.grid)
             put(
@@ -165,19 +203,28 @@ def label_drive(
             }
             put(TOPIC_RECORDS, json.dumps(frame_record, separators=(",", ":")).encode())
             advance(1)
+        result = DriveResult(
+            drive=drive.name,
+            frames=drive.num_frames,
+            frames_with_image=len(image_frames),
+            tracks=len(drive.tracklets),
+            camera={"P": P.reshape(-1).tolist(), "width": size[0], "height": size[1]},
+            content_sha256=content_sha256,
+            counts=counts,
+            overrides_applied=applied,
+            decisions=[_track_summary(t, tracks[t.track_id]) for t in drive.tracklets],
+            depth_frames=len(scan_frames),
+        )
+        writer.add_metadata(PART_METADATA, {"json": json.dumps(result.to_dict(), sort_keys=True)})
         writer.finish()
+    return result
 
-    return DriveResult(
-        drive=drive.name,
-        frames=drive.num_frames,
-        frames_with_image=len(image_frames),
-        tracks=len(drive.tracklets),
-        camera={"P": P.reshape(-1).tolist(), "width": size[0], "height": size[1]},
-        content_sha256=hasher.digest(),
-        counts=counts,
-        overrides_applied=applied,
-        decisions=[_track_summary(t, tracks[t.track_id]) for t in drive.tracklets],
-    )
+
+def _check_frame(path: Path, data: bytes, size: tuple[int, int]) -> None:
+    """A damaged or truncated PNG (`verify_png`), or one of another size, is refused naming the file."""
+    width, height = verify_png(data, path)
+    if (width, height) != tuple(size):
+        raise InputError(f"frame is {width}x{height} but the drive's frames are {size[0]}x{size[1]}", path)
 
 
 def _tracks_per_frame(tracklets: list[Tracklet], num_frames: int) -> list[list[tuple[Tracklet, int]]]:
@@ -236,27 +283,3 @@ def _track_summary(t: Tracklet, track: TrackLabels) -> dict[str, Any]:
         "max_speed_mps": round(float(track.speed_mps.max()), 3),
         "decided_by": sorted(set(track.decided_by)),
     }
-
-
-class _DriveHasher:
-    """Content hash of what the labels are made from: calibration, OXTS, tracklets, timestamps, images."""
-
-    def __init__(self, drive: KittiDrive):
-        self._root = drive.root
-        self._files: dict[str, str] = {}
-        fixed = [drive.date_dir / n for n in ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")]
-        fixed += [drive.tracklet_path, drive.path / "oxts" / "timestamps.txt"]
-        fixed += sorted((drive.path / "oxts" / "data").glob("*.txt"))
-        fixed += [p for s in ("image_02", "velodyne_points") if (p := drive.path / s / "timestamps.txt").is_file()]
-        for path in fixed:
-            self._files[self._name(path)] = sha256_file(path)
-
-    def _name(self, path: Path) -> str:
-        return path.relative_to(self._root).as_posix()
-
-    def add(self, path: Path, data: bytes) -> None:
-        self._files[self._name(path)] = hashlib.sha256(data).hexdigest()
-
-    def digest(self) -> str:
-        lines = "".join(f"{name}:{sha}\n" for name, sha in sorted(self._files.items()))
-        return hashlib.sha256(lines.encode()).hexdigest()

@@ -1,8 +1,12 @@
 """Writing the labels MCAP: one drive's channels into a part file, then all parts into the output.
 
-Workers label drives in parallel, each into an uncompressed part MCAP of its
-own; the parent copies the parts' message bytes, drive after drive, into the
-one zstd-chunked output and adds the ``bevmod.dataset`` metadata record last.
+Workers label drives in parallel, each into a part MCAP of its own (zstd
+chunks, so that the parts of a large run take about the output's space, not
+twice it: a depth map is 0.9 MB raw and about 40 kB compressed); the parent
+copies the parts' message bytes, drive after drive, into the one zstd-chunked
+output and adds the ``bevmod.dataset`` metadata record last. A part also holds
+the drive's result (metadata record ``bevmod.label_part``) so a rerun can
+reuse it without labelling the drive again.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
@@ -28,6 +33,7 @@ from bevmod_core.labels import (
     RECORD_SCHEMA_NAME,
     TOPIC_BEV,
     TOPIC_CALIBRATION,
+    TOPIC_DEPTH,
     TOPIC_FRONT_VIEW,
     TOPIC_IMAGE,
     TOPIC_OBJECTS,
@@ -42,19 +48,24 @@ PROTOBUF_TOPICS = {
     TOPIC_OBJECTS: SceneUpdate,
     TOPIC_BEV: Grid,
     TOPIC_FRONT_VIEW: CompressedImage,
+    TOPIC_DEPTH: RawImage,
 }
 LIBRARY = "bevmod-label"
+PART_METADATA = "bevmod.label_part"  # a part's `DriveResult`, JSON
 
 
 class DriveChannels:
     """The channels of one drive on an MCAP writer; messages go in as serialized bytes."""
 
-    def __init__(self, writer: Writer, drive: str):
+    def __init__(self, writer: Writer, drive: str, depth: bool = False):
+        """``depth``: the drive has Velodyne scans, so it gets a ``/camera/depth`` channel."""
         self._writer = writer
         self._channels: dict[str, int] = {}
         schema_ids: dict[str, int] = {}
         metadata = {CHANNEL_DRIVE_KEY: drive}
         for topic, message_class in PROTOBUF_TOPICS.items():
+            if topic == TOPIC_DEPTH and not depth:
+                continue
             name, data = protobuf_schema(message_class)
             if name not in schema_ids:
                 schema_ids[name] = writer.register_schema(name=name, encoding="protobuf", data=data)
@@ -69,8 +80,8 @@ class DriveChannels:
 
 
 def open_part(stream: IO[bytes]) -> Writer:
-    """A part file: uncompressed (the merge compresses once), chunked so the merge can stream it."""
-    writer = Writer(stream, compression=CompressionType.NONE, chunk_size=4 << 20)
+    """A part file, chunked so the merge can stream it."""
+    writer = Writer(stream, compression=CompressionType.ZSTD, chunk_size=4 << 20)
     writer.start(profile="", library=LIBRARY)
     return writer
 
@@ -100,3 +111,17 @@ def merge_parts(parts: Iterable[Path], output: IO[bytes], dataset: dict[str, Any
             on_part(part)
     writer.add_metadata(DATASET_METADATA, {"json": json.dumps(dataset, sort_keys=True)})
     writer.finish()
+
+
+def read_part_result(part: Path) -> dict[str, Any] | None:
+    """The ``bevmod.label_part`` record of a part file, None if the part has none or cannot be read."""
+    from mcap.exceptions import McapError
+
+    try:
+        with open(part, "rb") as f:
+            for record in make_reader(f).iter_metadata():
+                if record.name == PART_METADATA:
+                    return json.loads(record.metadata["json"])
+    except (OSError, McapError, ValueError, KeyError, EOFError):
+        return None
+    return None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import fnmatch
 import re
+import zlib
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -42,6 +43,39 @@ def png_size(path: Path) -> tuple[int, int]:
     if width == 0 or height == 0:
         raise InputError(f"frame is a PNG of {width}x{height} pixels", path)
     return width, height
+
+
+def verify_png(data: bytes, path: Path) -> tuple[int, int]:
+    """(width, height) of a whole, undamaged PNG, else an `InputError` naming ``path``.
+
+    Walks the chunks from the header to IEND and checks each one's CRC-32:
+    truncation or any flipped byte fails it, as decoding would, at a tenth of
+    decoding's cost and without a decoder printing to stderr. (A CRC cannot
+    catch an encoder that wrote wrong pixels; nothing short of the source can.)
+    """
+    if data[:8] != PNG_SIGNATURE:
+        raise InputError("frame is not a PNG (its first bytes are not a PNG header)", path)
+    view = memoryview(data)
+    position, header, has_data = 8, b"", False
+    while True:
+        if position + 12 > len(data):
+            raise InputError("frame is a truncated PNG (it ends before its IEND chunk)", path)
+        length = int.from_bytes(view[position : position + 4], "big")
+        end = position + 8 + length
+        if end + 4 > len(data):
+            raise InputError("frame is a truncated PNG (it ends inside a chunk)", path)
+        kind = bytes(view[position + 4 : position + 8])
+        if zlib.crc32(view[position + 4 : end]) != int.from_bytes(view[end : end + 4], "big"):
+            raise InputError(f"frame is a damaged PNG (its {kind.decode('latin-1')} chunk fails its CRC)", path)
+        if kind == b"IHDR":
+            header = bytes(view[position + 8 : end])
+        has_data |= kind == b"IDAT"
+        if kind == b"IEND":
+            break
+        position = end + 4
+    if len(header) != 13 or not has_data:
+        raise InputError("frame is a damaged PNG (no image header or no image data)", path)
+    return int.from_bytes(header[0:4], "big"), int.from_bytes(header[4:8], "big")
 
 
 @dataclass(frozen=True)
