@@ -1,13 +1,15 @@
-"""Speed of `bevmod synth`: frames per second at full size (1242x375), with and without Velodyne and flow.
+"""Speed of `bevmod synth`: whole runs with 1 process and with every usable CPU, with and without Velodyne scans.
 
-    python benchmarks/bench_synth.py              # 1 drive x 10 frames per setting
-    python benchmarks/bench_synth.py --frames 30
+    python benchmarks/bench_synth.py                                  # 4 drives x 10 frames at 621x188
+    python benchmarks/bench_synth.py --drives 40 --frames 40 --processes all --settings velodyne
 
-Each setting writes a whole drive with `bevmod_synth.generate` (one process,
-one core: the generator is numpy on one thread), so the figure includes the
-scene, the PNG encoding, the tracklets and the OXTS. The per-part table times
-the rendering steps alone on the same frames. CPU seconds (process time) are
-printed beside wall seconds: on a shared machine they are the fairer figure.
+Each run writes its drives with `bevmod_synth.generate` into a fresh folder,
+so a figure includes the scene, the PNG encoding, the tracklets, the OXTS and
+the start of the worker processes. The rows of one setting run side by side in
+one invocation, so their ratio is the speed-up on this machine at this load;
+the load average is printed beside each row (on a shared machine, compare
+ratios, not seconds across invocations). The per-part table times the steps of
+one frame alone, in this process (median CPU and wall seconds).
 """
 
 from __future__ import annotations
@@ -25,73 +27,97 @@ from pathlib import Path
 import numpy as np
 
 from bevmod_core.geometry import invert
-from bevmod_synth import SynthConfig, generate
+from bevmod_synth import SynthConfig, generate, parse_size
 from bevmod_synth.calibration import default_calibration
 from bevmod_synth.camera import Camera, Rays, render
 from bevmod_synth.flow import flow_ground_truth
+from bevmod_synth.pool import usable_cpus
 from bevmod_synth.scene import build_scene
 from bevmod_synth.velodyne import Velodyne
 
 SETTINGS = {
-    "camera only": {"write_velodyne": False, "write_flow": False},
-    "camera + velodyne": {"write_velodyne": True, "write_flow": False},
-    "camera + velodyne + flow": {"write_velodyne": True, "write_flow": True},
+    "camera": {"write_velodyne": False},
+    "velodyne": {"write_velodyne": True},
+    "flow": {"write_velodyne": True, "write_flow": True},
 }
+LABELS = {"camera": "camera only", "velodyne": "camera + Velodyne", "flow": "camera + Velodyne + flow"}
 
 
 def machine() -> str:
     versions = []
-    for name in ("numpy", "opencv-python-headless", "torch"):
+    for name in ("numpy", "opencv-python-headless"):
         try:
             versions.append(f"{name} {version(name)}")
         except PackageNotFoundError:
             versions.append(f"{name} absent")
-    cpus = os.cpu_count()
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
     return (
-        f"{platform.platform()}, {platform.processor() or platform.machine()}, {cpus} CPUs, python {platform.python_version()}, "
-        + ", ".join(versions)
+        f"{platform.platform()}, {cpu}, {os.cpu_count()} CPUs ({usable_cpus()} usable),"
+        f" python {platform.python_version()}, " + ", ".join(versions)
     )
 
 
-def whole_drives(frames: int, seed: int) -> None:
-    print(f"\nwhole drives, 1 drive x {frames} frames at 1242x375 (seed {seed}):")
-    print(f"{'setting':28s} {'s/frame':>8s} {'frames/s':>9s} {'CPU s/frame':>12s}")
-    for name, options in SETTINGS.items():
-        with tempfile.TemporaryDirectory() as tmp:
-            config = SynthConfig(drives=1, frames=frames, seed=seed, **options)
-            start, cpu = time.perf_counter(), time.process_time()
-            generate(Path(tmp), config)
-            seconds = (time.perf_counter() - start) / frames
-            cpu_seconds = (time.process_time() - cpu) / frames
-        print(f"{name:28s} {seconds:8.3f} {1 / seconds:9.2f} {cpu_seconds:12.3f}")
+def load() -> str:
+    return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
-def parts(frames: int, seed: int) -> None:
+def whole_runs(
+    drives: int, frames: int, size: tuple[int, int], seed: int, settings: list[str], processes: list[int]
+) -> None:
+    print(f"\nwhole runs: {drives} drives x {frames} frames at {size[0]}x{size[1]} (seed {seed})")
+    print(f"{'setting':26s} {'processes':>9s} {'wall s':>8s} {'s/frame':>8s}  load average (1, 5, 15 min) after")
+    for name in settings:
+        config = SynthConfig(drives=drives, frames=frames, seed=seed, image_size=size, **SETTINGS[name])
+        seconds: dict[int, float] = {}
+        for workers in processes:
+            with tempfile.TemporaryDirectory() as tmp:
+                start = time.perf_counter()
+                summary = generate(Path(tmp), config, workers=workers)
+                seconds[summary.workers] = time.perf_counter() - start
+            took = seconds[summary.workers]
+            print(
+                f"{LABELS[name]:26s} {summary.workers:9d} {took:8.1f} {took / (drives * frames):8.3f}  {load()}",
+                flush=True,
+            )
+        if 1 in seconds and len(seconds) > 1:
+            most = max(seconds)
+            print(f"{'':26s} speed-up with {most} processes: {seconds[1] / seconds[most]:.2f}x", flush=True)
+
+
+def parts(frames: int, size: tuple[int, int], seed: int) -> None:
     calib = default_calibration()
-    size = (1242, 375)
     camera = Camera(calib.P_cam2(size), size)
     rays = Rays.of(camera)
     scene = build_scene(seed, 1, frames)
     T_imu_cam = invert(calib.T_cam2_imu)
     velodyne = Velodyne(invert(calib.T_velo_imu))
-    wall: dict[str, list[float]] = {"camera (ray cast + shading)": [], "velodyne scan": [], "flow ground truth": []}
-    cpu: dict[str, list[float]] = {name: [] for name in wall}
+    names = ("camera (ray cast + shading)", "Velodyne scan", "flow ground truth")
+    wall: dict[str, list[float]] = {name: [] for name in names}
+    cpu: dict[str, list[float]] = {name: [] for name in names}
     previous = None
     for f in range(frames):
         prims = scene.prims_at(f)
         T_map_cam = scene.T_map_imu[f] @ T_imu_cam
-        with _timed(wall, cpu, "camera (ray cast + shading)"):
+        with _timed(wall, cpu, names[0]):
             shot = render(camera, T_map_cam, prims, scene.ground, scene.lighting, scene.texture_seed, rays)
-        with _timed(wall, cpu, "velodyne scan"):
+        with _timed(wall, cpu, names[1]):
             scan = velodyne.scan(scene.T_map_imu[f], prims, scene.ground, scene.texture_seed, (seed, 1, f))
         if previous is not None:
-            with _timed(wall, cpu, "flow ground truth"):
+            with _timed(wall, cpu, names[2]):
                 flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
         previous = shot
-    print(f"\nparts, median over {frames} frames ({len(scene.traffic.agents)} agents; last scan {len(scan)} points):")
-    print(f"{'part':28s} {'s':>8s} {'CPU s':>8s}")
-    for name, values in wall.items():
-        print(f"{name:28s} {np.median(values):8.3f} {np.median(cpu[name]):8.3f}")
+    print(
+        f"\nparts of one frame at {size[0]}x{size[1]}, median over {frames} frames of drive 1"
+        f" ({len(scene.traffic.agents)} agents; last scan {len(scan)} points):"
+    )
+    print(f"{'part':28s} {'wall s':>8s} {'CPU s':>8s}")
+    for name in names:
+        print(f"{name:28s} {np.median(wall[name]):8.3f} {np.median(cpu[name]):8.3f}")
 
 
 @contextlib.contextmanager
@@ -104,12 +130,24 @@ def _timed(wall: dict[str, list[float]], cpu: dict[str, list[float]], name: str)
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--drives", type=int, default=4)
     parser.add_argument("--frames", type=int, default=10)
+    parser.add_argument("--size", default="621x188", help="image size WIDTHxHEIGHT")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--settings", default="camera,velodyne", help=f"comma-separated, of {', '.join(SETTINGS)} (flow adds the flow)"
+    )
+    parser.add_argument("--processes", default="1,all", help="comma-separated process counts; 'all' = usable CPUs")
+    parser.add_argument("--no-parts", action="store_true", help="skip the per-part table")
     args = parser.parse_args()
+    size = parse_size(args.size)
+    processes = [usable_cpus() if p == "all" else int(p) for p in args.processes.split(",")]
     print("machine:", machine())
-    parts(args.frames, args.seed)
-    whole_drives(args.frames, args.seed)
+    print("load average at the start:", load())
+    if not args.no_parts:
+        parts(args.frames, size, args.seed)
+    whole_runs(args.drives, args.frames, size, args.seed, args.settings.split(","), processes)
+    print("\nload average at the end:", load())
 
 
 if __name__ == "__main__":

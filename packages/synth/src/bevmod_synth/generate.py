@@ -12,6 +12,7 @@ number of workers. One run at a time writes into an output folder.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
@@ -163,20 +164,18 @@ def _plan(date_dir: Path, config: SynthConfig, overwrite: bool) -> tuple[list[Dr
             continue
         truth = _read_truth(folder)
         why = (
-            "was not made by bevmod synth (no readable ground_truth.json)"
-            if truth is None
-            else _made_otherwise(truth, config)
+            _made_otherwise(truth, config) if truth else "was not made by bevmod synth (no readable ground_truth.json)"
         )
-        if why:
+        if truth is None or why is not None:
             raise InputError(
                 f"drive folder already exists and {why}",
                 folder,
                 hint="write into another folder, or pass --overwrite to replace it",
             )
-        assert truth is not None
         counts = Counter(o["class"] for o in truth["objects"])
         moving = sum(any(o["moving"]) for o in truth["objects"])
-        kept.append(DriveSummary(folder.name, folder, truth["frames"], dict(sorted(counts.items())), moving, 0.0, True))
+        summary = DriveSummary(folder.name, folder, truth["frames"], dict(sorted(counts.items())), moving, 0.0)
+        kept.append(dataclasses.replace(summary, kept=True))
     return kept, todo
 
 

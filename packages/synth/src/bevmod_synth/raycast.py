@@ -117,18 +117,22 @@ def intersect(kind: int, origin: np.ndarray, dirs: np.ndarray, half: np.ndarray)
 
 
 def _box(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
-    # slabs one axis at a time (a max over columns is much slower than over three arrays; the values are the same);
-    # a ray parallel to a slab gets a huge finite slope instead of inf, so no nan appears
-    near, far = None, None
-    for k in range(3):
-        dk = d[:, k]
-        inv = 1.0 / np.where(np.abs(dk) < 1e-12, 1e-12, dk)
-        t1 = (-half[k] - o[k]) * inv
-        t2 = (half[k] - o[k]) * inv
-        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
-        near = lo if near is None else np.maximum(near, lo)
-        far = hi if far is None else np.minimum(far, hi)
+    # slabs one axis at a time: a max over the columns of (N, 3) is much slower than over three arrays, same values
+    near, far = _slab(o, d, half, 0)
+    for k in (1, 2):
+        lo, hi = _slab(o, d, half, k)
+        near, far = np.maximum(near, lo), np.minimum(far, hi)
     return np.where((far >= near) & (near > 0), near, np.inf)
+
+
+def _slab(o: np.ndarray, d: np.ndarray, half: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Entry and exit distances of the rays through the box's slab on axis ``k``."""
+    dk = d[:, k]
+    # a ray parallel to a slab gets a huge finite slope instead of inf, so no nan appears
+    inv = 1.0 / np.where(np.abs(dk) < 1e-12, 1e-12, dk)
+    t1 = (-half[k] - o[k]) * inv
+    t2 = (half[k] - o[k]) * inv
+    return np.minimum(t1, t2), np.maximum(t1, t2)
 
 
 def _cylinder(o: np.ndarray, d: np.ndarray, half: np.ndarray) -> np.ndarray:
