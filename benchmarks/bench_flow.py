@@ -1,26 +1,31 @@
-"""Speed of `bevmod flow`: the stage against the bare OpenCV call on the same frames, reading the cache,
-and the cache's compression (size against read speed).
+"""Speed of `bevmod flow` against the bare OpenCV call at the same number of processes, of shards and their
+merge, of verified cache reads, and of the cache's compression (size against read speed).
 
-    python benchmarks/bench_flow.py                      # synthetic drives at 1242x375 (bevmod synth, then bevmod label)
+    python benchmarks/bench_flow.py                      # 4 synthetic drives x 31 frames at 1242x375
     python benchmarks/bench_flow.py --labels labels.mcap # your own labels MCAP
 
-The bare call is `cv2.DISOpticalFlow.calc` on grey frames already decoded in
-memory, one OpenCV thread; the stage with one worker runs in this process
-with one OpenCV thread too, so the difference in CPU time is the stage's
-overhead (decoding the frames from the MCAP, grey conversion, float16, the
-part files and the final merge). Frames per second are wall time, which
-other load on the machine blurs; CPU times are of this process.
+The bare call is `cv2.DISOpticalFlow.calc` on grey frames decoded beforehand,
+one OpenCV thread per process, the pairs split over N processes that start
+together; the stage with N workers is `flow_cache(..., workers=N)` from call
+to return (reading the labels, decoding, flow, parts, merge; for N > 1 also
+starting the worker processes, reported on its own). Bare and stage are run
+in turns, ``--rounds`` times, and the median of each is compared, so that
+other load on a shared machine blurs both alike; the load average is printed
+beside every figure.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import platform
 import random
-import resource
+import statistics
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -31,7 +36,8 @@ import numpy as np
 
 from bevmod_core.flowcache import CHUNK_FILTERS, FlowCacheReader
 from bevmod_core.labels import LabelsReader
-from bevmod_flow import FlowConfig, flow_cache
+from bevmod_flow import FlowConfig, Shard, flow_cache
+from bevmod_flow.compute import _start_worker
 from bevmod_flow.plan import default_workers, flow_frames
 
 COMPRESSIONS: dict[str, dict[str, Any]] = {
@@ -52,11 +58,18 @@ def machine() -> str:
         torch = version("torch")
     except Exception:  # torch is not a dependency of the flow stage
         torch = "not installed"
+    cpu = platform.processor() or platform.machine()
+    with open("/proc/cpuinfo") as f:
+        cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
     return (
-        f"{platform.platform()}, {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs "
-        f"({default_workers()} usable), python {platform.python_version()}, numpy {np.__version__}, "
-        f"opencv {cv2.__version__}, h5py {h5py.__version__} (HDF5 {h5py.version.hdf5_version}), torch {torch}"
+        f"{platform.platform()}, {cpu}, {os.cpu_count()} CPUs ({default_workers()} usable), python "
+        f"{platform.python_version()}, numpy {np.__version__}, opencv {cv2.__version__}, h5py {h5py.__version__} "
+        f"(HDF5 {h5py.version.hdf5_version}), torch {torch}"
     )
+
+
+def load() -> str:
+    return "load {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
 def synthetic_labels(folder: Path, drives: int, frames: int) -> Path:
@@ -71,59 +84,77 @@ def synthetic_labels(folder: Path, drives: int, frames: int) -> Path:
     return labels
 
 
-class Clock:
-    """Wall time, and CPU time of this process and of its finished children, over a block
-    (CPU time is what other load on a shared machine does not blur)."""
-
-    def __enter__(self) -> Clock:
-        self.wall, self.cpu, self.children = time.perf_counter(), time.process_time(), _children_cpu()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.wall = time.perf_counter() - self.wall
-        self.cpu = time.process_time() - self.cpu
-        self.children = _children_cpu() - self.children
-
-
-def _children_cpu() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
-
-
-def bare_opencv(labels: Path, config: FlowConfig) -> tuple[Clock, int, tuple[int, int]]:
-    """The configured cv2 DIS call alone, on grey frames decoded beforehand."""
-    backend = config.make_backend()
+def _pairs(labels: Path) -> list[tuple[str, int]]:
     with LabelsReader(labels) as reader:
-        pairs = [
-            (reader.image(drive, frame - 1), reader.image(drive, frame))
-            for drive, frames in flow_frames(reader.frames).items()
-            for frame in frames
+        return [(drive, frame) for drive, frames in flow_frames(reader.frames).items() for frame in frames]
+
+
+def _bare_process(labels: Path, config: FlowConfig, pairs: list[tuple[str, int]], start: Any, times: Any) -> None:
+    """Decode this share of the pairs to grey, wait for the others, then time the DIS calls alone."""
+    cv2.setNumThreads(1)
+    dis = config.make_backend().opencv  # type: ignore[attr-defined]
+    with LabelsReader(labels) as reader:
+        grey = [
+            tuple(cv2.cvtColor(reader.image(drive, f), cv2.COLOR_RGB2GRAY) for f in (frame - 1, frame))
+            for drive, frame in pairs
         ]
-    grey = [(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), cv2.cvtColor(b, cv2.COLOR_RGB2GRAY)) for a, b in pairs]
-    dis = backend.opencv  # type: ignore[attr-defined]
-    with Clock() as clock:
-        for a, b in grey:
-            dis.calc(a, b, None)
-    height, width = pairs[0][0].shape[:2]
-    return clock, len(grey), (width, height)
+    start.wait()
+    began = time.perf_counter()
+    for a, b in grey:
+        dis.calc(a, b, None)
+    times.put((began, time.perf_counter()))
 
 
-def stage(labels: Path, out: Path, config: FlowConfig, workers: int) -> Clock:
-    out.unlink(missing_ok=True)
-    with Clock() as clock:
-        flow_cache(labels, out, config, workers=workers)
-    return clock
+def bare(labels: Path, config: FlowConfig, processes: int) -> float:
+    """Wall seconds of the bare DIS calls over every pair, split over ``processes`` that start together."""
+    pairs = _pairs(labels)
+    context = multiprocessing.get_context("spawn")
+    start, times = context.Barrier(processes), context.Queue()
+    shares = [pairs[i::processes] for i in range(processes)]
+    children = [context.Process(target=_bare_process, args=(labels, config, share, start, times)) for share in shares]
+    for child in children:
+        child.start()
+    spans = [times.get() for _ in children]
+    for child in children:
+        child.join()
+    return max(end for _, end in spans) - min(began for began, _ in spans)
 
 
-def cached_reads(path: Path, shuffled: bool) -> Clock:
+def stage(labels: Path, out: Path, config: FlowConfig, workers: int, **options: Any) -> float:
+    if not options.get("merge_only"):
+        out.unlink(missing_ok=True)
+    began = time.perf_counter()
+    flow_cache(labels, out, config, workers=workers, **options)
+    return time.perf_counter() - began
+
+
+def pool_start(labels: Path, config: FlowConfig, workers: int) -> float:
+    """Seconds to spawn the stage's worker processes and make each open its source and backend."""
+    began = time.perf_counter()
+    context = multiprocessing.get_context("spawn")
+    initargs = (partial(LabelsReader, labels), config)
+    with ProcessPoolExecutor(workers, context, initializer=_start_worker, initargs=initargs) as pool:
+        list(pool.map(abs, range(workers)))
+    return time.perf_counter() - began
+
+
+def reads(path: Path, verified: bool) -> float:
+    """CPU ms per field, shuffled order: through `FlowCacheReader.flow` (CRC and finiteness checked) or plain h5py."""
     with FlowCacheReader(path) as cache:
         keys = cache.frames()
-        if shuffled:
-            random.Random(0).shuffle(keys)
-        with Clock() as clock:
+    random.Random(0).shuffle(keys)
+    if verified:
+        with FlowCacheReader(path) as cache:
+            began = time.process_time()
             for key in keys:
                 cache.flow(*key)
-        return clock
+    else:
+        with h5py.File(path, "r") as f:
+            rows = {(drive, int(frame)): row for drive in f for row, frame in enumerate(f[drive]["frame"][:])}
+            began = time.process_time()
+            for drive, frame in keys:
+                f[drive]["flow"][rows[(drive, frame)]].astype(np.float32)
+    return 1000 * (time.process_time() - began) / len(keys)
 
 
 def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, float, float, float]]:
@@ -133,19 +164,23 @@ def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, 
     rows = []
     for name, filters in COMPRESSIONS.items():
         path = folder / "compression.h5"
-        with h5py.File(path, "w") as f, Clock() as write:
+        with h5py.File(path, "w") as f:
+            began = time.process_time()
             data = f.create_dataset(
                 "flow", shape=(len(fields), *fields[0].shape), dtype=np.float16, chunks=(1, *fields[0].shape), **filters
             )
             for row, field in enumerate(fields):
                 data[row] = field
+        write = time.process_time() - began
         size = path.stat().st_size
-        with h5py.File(path, "r", rdcc_nbytes=0) as f, Clock() as read:  # no chunk cache: each read decodes
+        with h5py.File(path, "r", rdcc_nbytes=0) as f:  # no chunk cache: each read decodes
+            began = time.process_time()
             for row in range(len(fields)):
                 f["flow"][row].astype(np.float32)
+            read = time.process_time() - began
         raw = sum(field.nbytes for field in fields)
         n = len(fields)
-        rows.append((name, size / n / 2**20, size / raw, 1000 * write.cpu / n, 1000 * read.cpu / n))
+        rows.append((name, size / n / 2**20, size / raw, 1000 * write / n, 1000 * read / n))
         path.unlink()
     return rows
 
@@ -153,44 +188,66 @@ def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--labels", type=Path, help="a labels MCAP (default: synthetic drives made here)")
-    parser.add_argument("--drives", type=int, default=2)
-    parser.add_argument("--frames", type=int, default=16, help="frames per synthetic drive")
+    parser.add_argument("--drives", type=int, default=4)
+    parser.add_argument("--frames", type=int, default=31, help="frames per synthetic drive")
     parser.add_argument("--preset", default=None, help="DIS preset (default: the default preset)")
+    parser.add_argument("--rounds", type=int, default=3, help="turns of bare and stage runs; medians are compared")
+    parser.add_argument("--no-compression", action="store_true", help="skip the compression table")
     args = parser.parse_args()
     print(f"machine: {machine()}")
+    print(f"at start: {load()}")
     config = FlowConfig(preset=args.preset)
-    workers = default_workers()
+    cv2.setNumThreads(1)
+    counts = sorted({1, min(2, default_workers()), default_workers()})
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         labels = args.labels or synthetic_labels(folder, args.drives, args.frames)
-        cv2.setNumThreads(1)
-        bare, pairs, (width, height) = bare_opencv(labels, config)
-        one = stage(labels, folder / "one.h5", config, workers=1)
-        many = stage(labels, folder / "many.h5", config, workers=workers)
+        pairs = len(_pairs(labels))
+        with LabelsReader(labels) as reader:
+            height, width = reader.image(*_pairs(labels)[0]).shape[:2]
         backend = config.make_backend()
-        bare_ms, one_ms = 1000 * bare.cpu / pairs, 1000 * one.cpu / pairs
-        print(f"frames: {pairs} pairs at {width}x{height}, {backend.name} {backend.params['preset']}")
-        print(f"bare cv2 DIS calc, 1 thread      : {pairs / bare.wall:6.1f} frames/s, CPU {bare_ms:6.1f} ms/frame")
+        print(f"frames: {pairs} pairs at {width}x{height}, {backend.name} {backend.params['preset']}, {load()}")
+        times: dict[tuple[str, int], list[float]] = {}
+        for round_ in range(args.rounds):
+            for n in counts:
+                times.setdefault(("bare", n), []).append(bare(labels, config, n))
+                times.setdefault(("stage", n), []).append(stage(labels, folder / "flow.h5", config, n))
+            print(f"round {round_ + 1} of {args.rounds} done, {load()}")
         print(
-            f"bevmod flow, 1 worker, 1 thread  : {pairs / one.wall:6.1f} frames/s, CPU {one_ms:6.1f} ms/frame"
-            f" (overhead {one_ms - bare_ms:+.1f} ms = {one_ms / bare_ms - 1:+.0%}: decoding, writing, merging)"
+            "\n| processes | bare DIS frames/s | bevmod flow frames/s | stage / bare (time) | load |\n|---|---|---|---|---|"
         )
-        many_cpu = many.cpu + many.children
-        print(
-            f"bevmod flow, {workers} worker processes: {pairs / many.wall:6.1f} frames/s, CPU"
-            f" {1000 * many_cpu / pairs:6.1f} ms/frame (parent and workers; {many_cpu - one.cpu:+.1f} s in all against"
-            " 1 worker: starting the processes, moving the fields)"
-        )
-        for shuffled in (False, True):
-            read = cached_reads(folder / "many.h5", shuffled)
-            order = "shuffled" if shuffled else "in order"
+        for n in counts:
+            b, s = statistics.median(times[("bare", n)]), statistics.median(times[("stage", n)])
+            print(f"| {n} | {pairs / b:.2f} | {pairs / s:.2f} | {s / b:.3f}x | {load()} |")
+        for n in counts[1:]:
             print(
-                f"cached reads, {order:8s}           : {pairs / read.wall:6.1f} frames/s, CPU {1000 * read.cpu / pairs:6.1f} ms/frame"
+                f"starting {n} worker processes (part of the stage's time above): {pool_start(labels, config, n):.2f} s"
             )
-        print(f"\nstoring these fields (float16, a chunk per frame; the cache uses {CHUNK_FILTERS or 'no filter'}):")
-        print("| filters | MiB per frame | stored | CPU ms per write | CPU ms per read |\n|---|---|---|---|---|")
-        for name, mib, stored, write_ms, read_ms in compression_table(folder / "many.h5", folder):
-            print(f"| {name} | {mib:.3f} | {stored:.0%} | {write_ms:.1f} | {read_ms:.1f} |")
+
+        # Shards: every shard of one machine's count, side by side in turn here, then the merge on its own.
+        out = folder / "sharded.h5"
+        n = counts[-1]
+        shard_s = sum(stage(labels, out, config, n, shard=Shard(k, 2)) for k in (1, 2))
+        merge_s = stage(labels, out, config, n, merge_only=True)
+        print(
+            f"\nshards 1/2 and 2/2 one after the other, {n} workers each: {pairs / shard_s:.2f} frames/s; "
+            f"the merge: {1000 * merge_s / pairs:.1f} ms per frame (verifying the parts' SHA-256, copying), {load()}"
+        )
+
+        cache = folder / "flow.h5"
+        plain, checked = reads(cache, verified=False), reads(cache, verified=True)
+        print(
+            f"cached reads, shuffled: plain h5py + astype {plain:.2f} CPU ms per field; FlowCacheReader.flow (CRC-32 +"
+            f" finiteness checked) {checked:.2f} ms ({checked / plain:.2f}x), {load()}"
+        )
+        if not args.no_compression:
+            print(
+                f"\nstoring these fields (float16, a chunk per frame; the cache uses {CHUNK_FILTERS or 'no filter'}):"
+            )
+            print("| filters | MiB per frame | stored | CPU ms per write | CPU ms per read |\n|---|---|---|---|---|")
+            for name, mib, stored, write_ms, read_ms in compression_table(cache, folder):
+                print(f"| {name} | {mib:.3f} | {stored:.0%} | {write_ms:.1f} | {read_ms:.1f} |")
+        print(f"at end: {load()}")
 
 
 if __name__ == "__main__":

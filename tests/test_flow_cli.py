@@ -12,12 +12,14 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bevmod_cli.main import main
 from bevmod_core.flowcache import FlowCacheReader
+from bevmod_core.testing import small_filesystem
 from bevmod_flow import flow_cache
 from bevmod_label import label_kitti
 from bevmod_synth import SynthConfig, generate
@@ -82,7 +84,12 @@ def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod):
         (["flow", str(labels), "--out", str(out), "--scale", "0"], "flow scale must be in (0, 1]"),
         (["flow", str(labels), "--out", str(out), "--backend", "raft"], "unknown flow backend 'raft'"),
         (["flow", str(not_mcap), "--out", str(out)], "not a readable MCAP file"),
-        (["flow", str(labels), "--out", str(blocker / "flow.h5")], "cannot write the output"),
+        (["flow", str(labels), "--out", str(blocker / "flow.h5")], "is an existing file, not a folder"),
+        (["flow", str(labels), "--out", str(tmp_path)], "output path is a folder"),
+        (["flow", str(labels), "--out", str(out), "--workers", "-2"], "workers must be a positive number"),
+        (["flow", str(labels), "--out", str(out), "--shard", "3/2"], "K must be between 1 and N"),
+        (["flow", str(labels), "--out", str(out), "--shard", "half"], "is not K/N"),
+        (["flow", str(labels), "--out", str(out), "--shard", "1/2", "--merge"], "not both"),
     ]
     for args, message in cases:
         code, _, stderr = bevmod(*args)
@@ -90,3 +97,86 @@ def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod):
         assert code == 1 and len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr
     code, stdout, _ = bevmod("flow", str(labels), "--out", str(out), "--scale", "0.25", "--preset", "fast", "--force")
     assert code == 0 and stdout.startswith(f"wrote {out}")
+
+
+@pytest.fixture(scope="module")
+def two_drives(tmp_path_factory):
+    """The labels MCAP of two synthetic drives of 12 frames at 310x94."""
+    folder = tmp_path_factory.mktemp("two_drives")
+    generate(folder / "kitti", SynthConfig(drives=2, frames=12, image_size=(310, 94), write_velodyne=False))
+    label_kitti(folder / "kitti", folder / "labels.mcap")
+    return folder / "labels.mcap"
+
+
+def test_shards_then_a_merge_make_the_cache_of_one_run(two_drives, tmp_path, bevmod):
+    out = tmp_path / "flow.h5"
+    flow = ["flow", str(two_drives), "--out", str(out), "--scale", "0.5"]
+    code, stdout, _ = bevmod(*flow, "--shard", "1/2")
+    assert code == 0 and stdout.startswith("shard 1/2: 11 frames of 1 drive in ") and "--merge" in stdout
+    assert not out.exists()
+    code, _, stderr = bevmod(*flow, "--merge")
+    assert code == 1 and "cannot merge: 11 frames of 1 drive have no part yet" in stderr
+    assert bevmod(*flow, "--shard", "2/2", "--workers", "2")[0] == 0
+    code, stdout, _ = bevmod(*flow, "--merge")
+    assert code == 0 and stdout.startswith(f"wrote {out}: 22 frames of 2 drives (0 computed, 22 from earlier")
+    assert bevmod("flow", str(two_drives), "--out", str(tmp_path / "one.h5"), "--scale", "0.5")[0] == 0
+    with FlowCacheReader(out) as a, FlowCacheReader(tmp_path / "one.h5") as b:
+        assert a.artifact_id == b.artifact_id and a.frames() == b.frames()
+        for key in a.frames():
+            np.testing.assert_array_equal(a.flow(*key), b.flow(*key))
+    code, stdout, _ = bevmod(*flow, "--shard", "1/2")
+    assert code == 0 and "is up to date" in stdout
+
+
+def _lock_held(lock: Path) -> bool:
+    """Whether some process holds a flock on ``lock`` (read from /proc/locks, without taking it)."""
+    if not lock.exists():
+        return False
+    inode = f":{lock.stat().st_ino} "
+    return any(inode in line for line in Path("/proc/locks").read_text().splitlines())
+
+
+@pytest.mark.skipif(not Path("/proc/locks").exists(), reason="needs /proc/locks to see the first run's lock")
+def test_a_second_concurrent_writer_is_refused(labels, tmp_path, bevmod):
+    out = tmp_path / "flow.h5"
+    command = [sys.executable, "-m", "bevmod_cli", "flow", str(labels), "--out", str(out), "--workers", "1"]
+    first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not _lock_held(tmp_path / "flow.h5.parts" / "lock"):
+            assert first.poll() is None and time.monotonic() < deadline, "the first run never held its lock"
+            time.sleep(0.001)
+        os.kill(first.pid, signal.SIGSTOP)  # it holds the output: keep it there while the second one tries
+        code, _, stderr = bevmod("flow", str(labels), "--out", str(out))
+        assert code == 1 and "another `bevmod flow` is writing this output" in stderr
+        assert len(stderr.strip().splitlines()) == 1
+    finally:
+        os.kill(first.pid, signal.SIGCONT)
+    stdout, _ = first.communicate(timeout=300)
+    assert first.returncode == 0 and stdout.startswith(f"wrote {out}")
+
+
+def test_a_full_disk_is_one_line_and_exit_1_not_a_crash(labels):
+    with small_filesystem(1_000_000) as root:
+        out = root / "flow.h5"
+        command = [sys.executable, "-m", "bevmod_cli", "flow", str(labels), "--out", str(out), "--workers", "2"]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+        assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
+        assert len(errors) == 1 and result.stderr.strip().endswith(errors[0])  # progress lines above it, no more
+        assert errors[0].startswith(f"error: {out}: cannot write the output: no space left on the device")
+        assert "it needs about" in errors[0] and not out.exists()
+
+
+def test_an_output_on_a_read_only_file_system_is_one_line(labels, bevmod):
+    with small_filesystem(1_000_000) as root:
+        remount = subprocess.run(["mount", "-o", "remount,ro", str(root)], capture_output=True, text=True)
+        if remount.returncode != 0:
+            pytest.skip(f"cannot remount read-only: {remount.stderr.strip()[:120]}")
+        code, _, stderr = bevmod("flow", str(labels), "--out", str(root / "flow.h5"))
+        lines = stderr.strip().splitlines()
+        assert (
+            code == 1
+            and len(lines) == 1
+            and lines[0] == f"error: {root}: the output folder is not writable (choose a writable output)"
+        )

@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import errno
 import pickle
+import zlib
 
 import h5py
 import numpy as np
 import pytest
 
-from bevmod_core.errors import InputError
-from bevmod_core.flowcache import LAYOUT, FlowCacheReader, FlowCacheWriter, flow_provenance
+from bevmod_core.errors import InputError, StaleArtifactError
+from bevmod_core.flowcache import (
+    LAYOUT,
+    FlowCacheReader,
+    FlowCacheWriter,
+    all_finite,
+    flow_provenance,
+    to_float16,
+    to_float32,
+)
+from bevmod_core.testing import small_filesystem
 
 DRIVE = "2011_09_26_drive_0001_sync"
 
@@ -108,3 +119,104 @@ def test_what_is_not_a_flow_cache_is_refused_in_one_line(tmp_path):
         with pytest.raises(InputError) as info:
             FlowCacheReader(tmp_path / name)
         assert "\n" not in str(info.value)
+
+
+def _cache(path, frames=(1, 2, 3)):
+    with FlowCacheWriter(path, _provenance()) as writer:
+        writer.add_drive(DRIVE, list(frames), field_size=(8, 6), image_size=(8, 6))
+        for frame in frames:
+            writer.write(DRIVE, frame, _field(frame))
+        writer.commit()
+    return path
+
+
+def test_every_field_carries_the_crc_of_its_stored_bytes(tmp_path):
+    _cache(tmp_path / "c.h5")
+    with h5py.File(tmp_path / "c.h5") as f:
+        flow, crc = f[DRIVE]["flow"], f[DRIVE]["crc32"][:]
+        assert [zlib.crc32(flow.id.read_direct_chunk((row, 0, 0, 0))[1]) for row in range(3)] == list(crc)
+        assert crc.dtype == np.uint32 and len(set(crc)) == 3
+
+
+def test_a_damaged_field_is_refused_naming_the_file_drive_and_frame(tmp_path):
+    path = _cache(tmp_path / "c.h5")
+    with h5py.File(path) as f:
+        offset = f[DRIVE]["flow"].id.get_chunk_info(1).byte_offset  # the stored bytes of frame 2
+    data = bytearray(path.read_bytes())
+    data[offset + 5] ^= 0x40
+    path.write_bytes(bytes(data))
+    with FlowCacheReader(path) as cache:
+        cache.flow(DRIVE, 1), cache.flow(DRIVE, 3)  # the others read as before
+        with pytest.raises(InputError) as caught:
+            cache.flow(DRIVE, 2)
+    line = caught.value.one_line()
+    assert line.startswith(f"{path}: damaged flow field of drive {DRIVE} frame 2: its bytes do not match the checksum")
+    assert "--force" in line and "\n" not in line
+
+
+def test_non_finite_values_are_refused_even_with_a_matching_crc(tmp_path):
+    path = _cache(tmp_path / "c.h5")
+    with h5py.File(path, "a") as f:
+        field = f[DRIVE]["flow"][2]
+        field[3, 4, 1] = np.nan
+        f[DRIVE]["flow"][2] = field  # written through h5py: the CRC no longer matches
+    with FlowCacheReader(path) as cache, pytest.raises(InputError, match="frame 3: its bytes do not match"):
+        cache.flow(DRIVE, 3)
+    with h5py.File(path, "a") as f:  # and with the CRC made to match: the values themselves are refused
+        f[DRIVE]["crc32"][2] = zlib.crc32(f[DRIVE]["flow"].id.read_direct_chunk((2, 0, 0, 0))[1])
+    for bad in (np.nan, np.inf, -np.inf):
+        with h5py.File(path, "a") as f:
+            field[3, 4, 1] = bad
+            f[DRIVE]["flow"][2] = field
+            f[DRIVE]["crc32"][2] = zlib.crc32(f[DRIVE]["flow"].id.read_direct_chunk((2, 0, 0, 0))[1])
+        with FlowCacheReader(path) as cache, pytest.raises(InputError) as caught:
+            cache.flow(DRIVE, 3)
+        assert caught.value.one_line().startswith(f"{path}: damaged flow field of drive {DRIVE} frame 3: it holds NaN")
+
+
+def test_the_writer_refuses_non_finite_fields(tmp_path):
+    with FlowCacheWriter(tmp_path / "c.h5", _provenance()) as writer:
+        writer.add_drive(DRIVE, [1], field_size=(8, 6), image_size=(8, 6))
+        field = _field(1)
+        field[0, 0, 0] = 1e6  # beyond float16: it would be stored as infinity
+        with pytest.raises(ValueError, match=f"drive {DRIVE} frame 1: the flow field holds NaN or infinity"):
+            writer.write(DRIVE, 1, field)
+
+
+def test_a_cache_of_the_older_layout_is_refused_with_the_fix(tmp_path):
+    path = _cache(tmp_path / "c.h5")
+    with h5py.File(path, "a") as f:
+        f.attrs["layout"] = "bevmod.flow_cache/1"
+    with pytest.raises(StaleArtifactError) as caught:
+        FlowCacheReader(path)
+    assert "older layout (bevmod.flow_cache/1, without per-field checksums)" in str(caught.value)
+    assert "bevmod flow LABELS_MCAP --out FILE --force" in str(caught.value)
+
+
+def test_float16_conversions_are_numpys_bit_for_bit():
+    rng = np.random.default_rng(0)
+    values = rng.integers(0, 2**32, 2_000_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
+    values = values[np.isfinite(values)][: 2 * 1000 * 600].reshape(600, 1000, 2)
+    values[0, :4, 0] = [-0.0, 65504, 65520, 1e-8]  # sign of zero, largest half, overflow, underflow
+    half = to_float16(values)
+    assert half.dtype == np.float16 and half.shape == values.shape
+    with np.errstate(over="ignore"):  # numpy warns of the overflow that the reference makes on purpose
+        reference = values.astype(np.float16)
+    np.testing.assert_array_equal(half.view(np.uint16), reference.view(np.uint16))
+    every_half = np.arange(2**16, dtype=np.uint16).view(np.float16)
+    finite = every_half[np.isfinite(every_half)].reshape(-1, 2)
+    np.testing.assert_array_equal(to_float32(finite), finite.astype(np.float32))
+    assert all_finite(finite) and not all_finite(np.array([1, np.nan], np.float16))
+    assert not all_finite(np.array([np.inf, 1], np.float16))
+
+
+def test_a_full_disk_is_the_os_error_with_the_file_closed_cleanly():
+    with small_filesystem(64 * 1024) as root:
+        writer = FlowCacheWriter(root / "c.h5", _provenance())
+        with pytest.raises(OSError) as caught:  # the disk fills in one of the writes
+            writer.add_drive(DRIVE, list(range(1, 41)), field_size=(64, 48), image_size=(64, 48))
+            for frame in range(1, 41):
+                writer.write(DRIVE, frame, np.ones((48, 64, 2), np.float32))
+            writer.commit()
+        assert caught.value.errno == errno.ENOSPC
+        writer.close()  # the error was said once; the file closes without another

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from bevmod_cli.ui import RichProgress, out
-from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, flow_cache
+from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, Shard, flow_cache
 
 
 def flow(
@@ -27,25 +27,58 @@ def flow(
     scale: Annotated[
         float, typer.Option("--scale", help="Compute at this fraction of the image size; u, v are in its pixels.")
     ] = 1.0,
-    workers: Annotated[int, typer.Option("--workers", help="Processes computing flow (default: CPU count).")] = 0,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Processes computing flow (default, or 0: one per usable core).")
+    ] = 0,
     force: Annotated[
         bool, typer.Option("--force", help="Replace a cache made with other settings or from other labels.")
+    ] = False,
+    shard: Annotated[
+        str | None,
+        typer.Option(
+            "--shard",
+            help="K/N: compute only shard K of N (a share of the drives, balanced by frames) into OUT.parts/, "
+            "beside the other shards; then make OUT with --merge.",
+        ),
+    ] = None,
+    merge: Annotated[
+        bool, typer.Option("--merge", help="Make OUT from the shards' parts; refuse if a frame has none.")
     ] = False,
 ) -> None:
     """Compute the flow from frame t-1 to t of every labelled frame and cache it; a rerun finishes or skips the work."""
     config = FlowConfig(backend=backend, preset=preset, scale=scale)
+    part = Shard.parse(shard) if shard is not None else None
     with RichProgress() as progress:
-        summary = flow_cache(labels_mcap, out_path, config, workers=workers or None, force=force, progress=progress)
-    if not summary.computed:
+        summary = flow_cache(
+            labels_mcap,
+            out_path,
+            config,
+            workers=workers or None,
+            force=force,
+            shard=part,
+            merge_only=merge,
+            progress=progress,
+        )
+    if summary.merged:
+        reused = f", {summary.reused} from earlier runs or shards" if summary.reused else ""
+        out.print(
+            f"wrote {summary.out}: {summary.frames} frames of {_drives(summary.drives)} ({summary.computed} computed"
+            f"{reused}), {summary.backend} {summary.preset} at scale {summary.scale:g}, "
+            f"{summary.size_bytes / 2**20:.1f} MiB, {summary.seconds:.1f} s"
+            + (f", {summary.frames_per_second:.1f} frames/s on {summary.workers} workers" if summary.computed else ""),
+            highlight=False,
+        )
+    elif summary.shard is not None and not summary.size_bytes:
+        parts = out_path.with_name(out_path.name + ".parts")
+        out.print(
+            f"shard {summary.shard}: {summary.frames} frames of {_drives(summary.drives)} in {parts} "
+            f"({summary.computed} computed, {summary.reused} there already), {summary.seconds:.1f} s"
+            + (f", {summary.frames_per_second:.1f} frames/s on {summary.workers} workers" if summary.computed else "")
+            + f"; when every shard is done: bevmod flow {labels_mcap} --out {out_path} --merge",
+            highlight=False,
+        )
+    else:
         out.print(f"{summary.out} is up to date: {summary.frames} frames of {_drives(summary.drives)}", highlight=False)
-        return
-    reused = f", {summary.reused} reused from an interrupted run" if summary.reused else ""
-    out.print(
-        f"wrote {summary.out}: {summary.frames} frames of {_drives(summary.drives)} ({summary.computed} computed{reused}), "
-        f"{summary.backend} {summary.preset} at scale {summary.scale:g}, {summary.size_bytes / 2**20:.1f} MiB, "
-        f"{summary.seconds:.1f} s, {summary.frames_per_second:.1f} frames/s on {summary.workers} workers",
-        highlight=False,
-    )
 
 
 def _drives(count: int) -> str:

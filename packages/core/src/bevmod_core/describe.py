@@ -18,6 +18,22 @@ from bevmod_core.kitti.drive import DRIVE_DIR, KittiDrive, find_drives
 
 
 def describe(path: Path) -> dict[str, Any]:
+    """What ``path`` holds, as plain data whose text can always be printed."""
+    return _printable(_describe(path))
+
+
+def _printable(value: Any) -> Any:
+    """``value`` with text that does not encode (names garbled on disk decode to lone surrogates) escaped."""
+    if isinstance(value, str):
+        return value.encode("utf-8", "backslashreplace").decode("utf-8")
+    if isinstance(value, dict):
+        return {_printable(k): _printable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_printable(v) for v in value]
+    return value
+
+
+def _describe(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.exists():
         raise InputError("does not exist", path)
@@ -97,16 +113,18 @@ def describe_mcap(path: Path) -> dict[str, Any]:
 def describe_hdf5(path: Path) -> dict[str, Any]:
     import h5py
 
+    def attributes(obj: Any) -> dict[str, Any]:
+        return {k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in obj.attrs.items()}
+
+    def group(name: str, g: Any) -> dict[str, Any]:
+        if g is None:  # h5py gives None for a link whose object header it cannot read
+            raise ValueError(f"the object {name!r} cannot be opened")
+        return {"datasets": len(g.keys()) if isinstance(g, h5py.Group) else 1, **attributes(g)}
+
     try:
         with h5py.File(path, "r") as f:
-            attrs = {k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in f.attrs.items()}
-            groups = {
-                name: {
-                    "datasets": len(g.keys()) if isinstance(g, h5py.Group) else 1,
-                    **{k: _json_or_text(v if isinstance(v, str) else str(v)) for k, v in g.attrs.items()},
-                }
-                for name, g in f.items()
-            }
+            attrs = attributes(f)
+            groups = {name: group(name, g) for name, g in f.items()}
     # Damaged metadata surfaces from HDF5 as any of these (a garbled group header as RuntimeError, a
     # garbled attribute as OSError or a decoding error): all mean the file cannot be described.
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:

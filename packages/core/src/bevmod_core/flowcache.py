@@ -94,7 +94,7 @@ class _DiskSink:
 
     def __init__(self, path: Path):
         self._file = open(path, "w+b", buffering=0)  # noqa: SIM115  # closed by FlowCacheWriter.close
-        self.error: OSError | None = None
+        self.error: OSError | None = None  # the first failed write: later ones are dropped
 
     def write(self, data: Any) -> int:
         view = memoryview(data).cast("B")
@@ -143,6 +143,7 @@ class FlowCacheWriter:
     def __init__(self, path: Path, provenance: dict[str, Any]):
         self.path = Path(path)
         self._sink = _DiskSink(self.path)
+        self._reported = False
         try:
             self._file = h5py.File(self._sink, "w")
         except BaseException:
@@ -230,7 +231,9 @@ class FlowCacheWriter:
         self._check()
 
     def _check(self) -> None:
-        if self._sink.error is not None:
+        """Raise the first failed write, once."""
+        if self._sink.error is not None and not self._reported:
+            self._reported = True
             raise self._sink.error
 
     def __enter__(self) -> FlowCacheWriter:

@@ -53,6 +53,7 @@ class FlowCacheSummary:
     workers: int
     size_bytes: int  # of the cache; 0 for a shard, which writes parts only
     shard: Shard | None = None
+    merged: bool = False  # whether this run wrote the cache (else it was up to date, or this is a shard)
 
     @property
     def frames_per_second(self) -> float:
@@ -159,7 +160,7 @@ def flow_cache_from(
         if merge_only and missing:
             short = [d for d in mine if todo[d]]
             raise InputError(
-                f"cannot merge: {missing} frames of {len(short)} drives have no part yet"
+                f"cannot merge: {missing} frames of {len(short)} drive{'s' * (len(short) != 1)} have no part yet"
                 f" ({', '.join(short[:3])}{', ...' if len(short) > 3 else ''})",
                 out,
                 hint="run the shards that hold them (--shard K/N), or leave out --merge to compute them here",
@@ -192,7 +193,14 @@ def flow_cache_from(
             store.merge(parts, out, provenance, expected, drive_order, found, progress)
             parts.remove()
     size = out.stat().st_size if shard is None else 0
-    return summary(computed=missing, reused=total - missing, seconds=_since(started), workers=workers, size_bytes=size)
+    return summary(
+        computed=missing,
+        reused=total - missing,
+        seconds=_since(started),
+        workers=workers,
+        size_bytes=size,
+        merged=shard is None,
+    )
 
 
 def _since(started: float) -> float:
