@@ -56,11 +56,18 @@ def synth_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
-def synth_copy(synth_root: Path, target: Path, copies: int = 0) -> Path:
-    """A writable copy of ``synth_root``, plus ``copies`` more drives copied from its first (numbers 0101, 0102, ...)."""
-    shutil.copytree(synth_root, target)
-    date = next(p for p in target.iterdir() if p.is_dir())
-    first = sorted(p for p in date.iterdir() if p.is_dir())[0]
-    for k in range(copies):
-        shutil.copytree(first, date / f"{date.name}_drive_{101 + k:04d}_sync")
-    return target
+@pytest.fixture
+def synth_copy(synth_root: Path, tmp_path: Path):
+    """``synth_copy(copies=0)``: a writable copy of `synth_root`, plus ``copies`` more drives copied from its first
+    (numbered 0101, 0102, ...), under ``tmp_path / "kitti"``."""
+
+    def make(copies: int = 0) -> Path:
+        target = tmp_path / "kitti"
+        shutil.copytree(synth_root, target)
+        date = next(p for p in target.iterdir() if p.is_dir())
+        first = sorted(p for p in date.iterdir() if p.is_dir())[0]
+        for k in range(copies):
+            shutil.copytree(first, date / f"{date.name}_drive_{101 + k:04d}_sync")
+        return target
+
+    return make
