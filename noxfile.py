@@ -74,7 +74,8 @@ def tests(session: nox.Session, package: str) -> None:
     """Run one package's tests in an environment holding only it and its declared dependencies."""
     folder = next(f for f in members().values() if f.name == package)
     install(session, folder)
-    session.run("pytest", str((folder / "tests").relative_to(ROOT)), *session.posargs)
+    # Tests that check what a package's own environment lacks (e.g. eval without train) run only here.
+    session.run("pytest", str((folder / "tests").relative_to(ROOT)), *session.posargs, env={"BEVMOD_ISOLATED_ENV": "1"})
 
 
 @nox.session

@@ -28,9 +28,10 @@ from torch.utils.data import DataLoader, RandomSampler
 
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.labels import LabelsReader
+from bevmod_core.samples import usable_samples
 from bevmod_model import OUTPUT_CHANNELS, build_model
 from bevmod_train import preset
-from bevmod_train.data import FrameDataset, usable_samples
+from bevmod_train.data import FrameDataset
 from bevmod_train.distributed import cpu_threads
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.optim import build_optimizer

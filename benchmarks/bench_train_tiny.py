@@ -26,12 +26,13 @@ from torch.utils.data import DataLoader
 
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.labels import LabelsReader
+from bevmod_core.samples import usable_samples
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import label_kitti
 from bevmod_model import load_checkpoint
 from bevmod_synth import SynthConfig, generate
 from bevmod_train import TrainConfig, preset, train
-from bevmod_train.data import FrameDataset, usable_samples
+from bevmod_train.data import FrameDataset
 from bevmod_train.metrics import IoUCounter
 
 
@@ -59,10 +60,10 @@ def machine() -> str:
 def rescore(run: Path, labels_path: Path, flow_path: Path) -> tuple[float, float]:
     """Validation moving IoU of best.pt as the model package loads it, and of an all-static prediction."""
     checkpoint = load_checkpoint(run / "best.pt")
-    config = TrainConfig.from_dict(checkpoint.extra["train_config"])
+    config = TrainConfig.from_dict(checkpoint.record.train_config)
     net = checkpoint.model.eval()
     with LabelsReader(labels_path) as labels, FlowCacheReader(flow_path) as flow:
-        val = [s for s in usable_samples(labels, flow) if s.drive in checkpoint.extra["split"]["val"]]
+        val = [s for s in usable_samples(labels, flow) if s.drive in checkpoint.record.val_drives]
         dataset = FrameDataset(labels, flow, val, config, augment=False)
         model, nothing_moves = IoUCounter(2, torch.device("cpu")), IoUCounter(2, torch.device("cpu"))
         with torch.no_grad():

@@ -74,7 +74,7 @@ def test_eval_of_a_tiny_run_and_a_front_view_run_writes_a_report_others_can_open
 
     report = json.loads((report_dir / "report.json").read_text())
     assert [row["name"] for row in report["comparison"]] == ["tiny-best", "front-best"]
-    assert report["meta"]["checkpoints"][0]["train"]["preset"] == "tiny"
+    assert report["meta"]["checkpoints"][0]["record"]["preset"] == "tiny"
     notes = report["checkpoints"]["front-best"]["notes"]
     assert notes == ["trained on classes 'all', scored on 'vehicles'"]
 

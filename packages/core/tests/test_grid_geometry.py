@@ -5,7 +5,7 @@ import pytest
 
 from bevmod_core.errors import ConfigError
 from bevmod_core.geometry import box_corners, invert, make_transform, project, rot_x, rot_y, rot_z, transform_points
-from bevmod_core.grid import BEVGrid
+from bevmod_core.grid import BEVGrid, GridResampler
 
 
 def test_default_grid_is_the_papers_50_m():
@@ -57,3 +57,34 @@ def test_projection_and_box():
     assert corners.shape == (8, 3)
     np.testing.assert_allclose(corners.min(0), [-2, -1, 0])
     np.testing.assert_allclose(corners.max(0), [2, 1, 1.5])
+
+
+def test_resampler_passes_the_same_grid_through_and_takes_the_majority_of_area():
+    fine = BEVGrid(cell=0.25)
+    layer = np.zeros(fine.shape, dtype=bool)
+    assert GridResampler(fine, fine)(layer) is layer
+    layer[0:2, 0:2] = [[True, True], [False, False]]  # half of the coarse cell (0, 0)
+    layer[0:2, 2:4] = [[True, False], [False, False]]  # a quarter of (0, 1)
+    coarse = GridResampler(fine, BEVGrid(cell=0.5))(layer)
+    assert coarse.shape == (100, 100)
+    assert coarse[0, 0] and not coarse[0, 1] and coarse.sum() == 1
+
+
+def test_resampler_crops_a_smaller_aligned_grid():
+    fine = BEVGrid(cell=0.25)
+    layer = np.zeros(fine.shape, dtype=bool)
+    row, col = 80, 60  # x = -10.. -9.75 m, z = 29.75..30 m
+    layer[row, col] = True
+    near = BEVGrid(x_min=-12.5, x_max=12.5, z_min=0.0, z_max=30.0, cell=0.25)
+    cropped = GridResampler(fine, near)(layer)
+    assert cropped.shape == near.shape and cropped[row - 80, col - 50]
+
+
+@pytest.mark.parametrize(
+    "target",
+    [BEVGrid(cell=0.3, x_min=-24.0, x_max=24.0, z_max=48.0), BEVGrid(x_min=-25.1, x_max=24.9), BEVGrid(z_max=60.0)],
+    ids=["cell-not-a-multiple", "edges-between-cells", "outside-the-extent"],
+)
+def test_resampler_refuses_a_grid_that_is_no_coarsening(target):
+    with pytest.raises(ConfigError, match="not a coarsening"):
+        GridResampler(BEVGrid(), target)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import json
+import os
 import re
 from pathlib import Path
 
@@ -11,18 +13,19 @@ import cv2
 import matplotlib.image
 import numpy as np
 import pytest
-from eval_inputs import DRIVES, FAST, QUICK, random_checkpoint, small
+import torch
+from eval_inputs import DRIVES, FAST, QUICK, random_checkpoint, small, with_grid_cell
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from bevmod_core.errors import ConfigError, StaleArtifactError
 from bevmod_core.foxglove import grid_layers
 from bevmod_core.labels import LabelsReader
-from bevmod_eval import evaluate, evaluation
-from bevmod_eval.predictions import TOPIC_LABELS_IMAGE, bev_image_topic, bev_topic, camera_topic
+from bevmod_core.predictions import TOPIC_LABELS_IMAGE, bev_image_topic, bev_topic, camera_topic
+from bevmod_eval import Report, evaluate, read_report, scoring
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import label_kitti
-from bevmod_train.config import preset
+from bevmod_model import Predictor
 
 
 def strict_json(path: Path) -> dict:
@@ -49,6 +52,7 @@ def test_report_json_holds_every_part_with_its_meta(report_dir):
         assert meta["labels"]["artifact_id"] == labels.artifact_id
     assert meta["grid"]["cell"] == 0.5 and meta["labels_grid"]["cell"] == 0.25
     assert meta["frames"] == {"evaluated": 22, "drives": list(DRIVES), "selection": meta["frames"]["selection"]}
+    assert meta["code"]["version"] and "commit" in meta["code"]
     assert "no checkpoint trained on these labels" in meta["frames"]["selection"]
     assert [row["variant"] for row in report["comparison"]] == [
         "RGB + flow, end-to-end BEV (learned)",
@@ -62,8 +66,16 @@ def test_report_json_holds_every_part_with_its_meta(report_dir):
         assert list(result["metrics"]["per_class"]) == ["Car", "Van", "Truck"]
         assert len(result["metrics"]["pr_curves"]["moving"]["precision"]) == 100
         assert result["shown_frames"] and {s["kind"] for s in result["shown_frames"]} <= {"good", "hard"}
+        assert row["threshold"] == 0.5 and "default 0.5" in result["threshold_source"]  # none recorded
+        assert result["precisions"][0]["precision"] == "fp32"
     front = report["checkpoints"][report["comparison"][2]["name"]]
     assert front["speed"]["pipeline"]["ms_per_frame"]["ipm"] > 0  # the projection is part of its pipeline
+
+
+def test_report_json_reads_back_into_the_same_types(report_dir):
+    report = read_report(report_dir / "report.json")
+    assert isinstance(report, Report) and report.comparison[0].name == "random-flow"
+    assert Report.from_json(report.to_json()) == report
 
 
 def test_report_md_links_only_files_that_exist_and_the_pngs_open(report_dir):
@@ -112,33 +124,75 @@ def test_predictions_mcap_decodes_and_lies_on_the_labels_timestamps(report_dir, 
 
 
 def test_an_oracle_scores_full_marks(synthetic, random_checkpoints, tmp_path, monkeypatch):
-    """Predicting the training target itself must give IoU 1 everywhere: frames, grids and classes line up."""
+    """Predicting the truth itself must give IoU 1 everywhere: frames, grids and classes line up.
 
-    network = evaluation.forward  # still times the network for the speed section, where there is no target
+    The oracle's truth is read here from the labels without eval's code: the vehicles' class-layer values and a
+    2 x 2 majority from the labels' 0.25 m cells to the model's 0.5 m ones.
+    """
+    vehicles = [1, 2, 3]  # Car, Van, Truck: 1 + their index in KITTI's object types
+    getitem, batch = scoring.EvalFrames.__getitem__, Predictor.batch
 
-    def oracle(item, batch, device):
-        return batch["target"].to(device) if "target" in batch else network(item, batch, device)
+    def with_truth(self, number):
+        item = getitem(self, number)
+        labels, _ = self.readers()
+        s = self.samples[number]
+        bev = labels.bev(s.drive, s.frame)
+        layers = [bev.moving & np.isin(bev.class_id, vehicles), bev.static & np.isin(bev.class_id, vehicles)]
+        coarse = [layer.reshape(100, 2, 100, 2).mean(axis=(1, 3)) >= 0.5 for layer in layers]
+        item["truth"] = torch.from_numpy(np.stack(coarse).astype(np.float32))
+        return item
 
-    monkeypatch.setattr(evaluation, "forward", oracle)
+    def oracle(self, inputs):
+        return (inputs["truth"], None) if "truth" in inputs else batch(self, inputs)
+
+    monkeypatch.setattr(scoring.EvalFrames, "__getitem__", with_truth)
+    monkeypatch.setattr(Predictor, "batch", oracle)
     report = evaluate([random_checkpoints["flow"]], synthetic.labels, synthetic.flow, tmp_path, QUICK)
-    metrics = next(iter(report["checkpoints"].values()))["metrics"]
-    overall = metrics["overall"]
-    assert overall["moving_iou"] == overall["static_iou"] == overall["moving_precision"] == 1.0
-    assert overall["frame_mean_moving_iou"] == 1.0
-    assert all(s["moving_iou"] in (1.0, None) for s in metrics["per_range"].values())
-    assert metrics["pr_curves"]["moving"]["average_precision"] == 1.0
+    metrics = next(iter(report.checkpoints.values())).metrics
+    overall = metrics.overall
+    assert overall.moving_iou == overall.static_iou == overall.moving_precision == 1.0
+    assert overall.frame_mean_moving_iou == 1.0
+    assert all(s.moving_iou in (1.0, None) for s in metrics.per_range.values())
+    assert metrics.pr_curves["moving"].average_precision == 1.0
     assert not (tmp_path / "predictions.mcap").exists()
 
 
-def test_a_training_run_is_scored_on_its_validation_drives(synthetic, trained_run, tmp_path):
+def test_a_training_run_is_scored_on_its_validation_drives_at_its_threshold(synthetic, trained_run, tmp_path):
     report = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path, QUICK)
-    assert report["meta"]["frames"]["drives"] == [DRIVES[1]]
-    assert report["meta"]["frames"]["selection"] == "the checkpoints' validation drives"
-    assert report["meta"]["checkpoints"][0]["train"]["epoch"] == 1
-    every_drive = dataclasses.replace(QUICK, drives="*")
+    assert report.meta.frames.drives == [DRIVES[1]]
+    assert report.meta.frames.selection == "the checkpoints' validation drives"
+    assert report.meta.checkpoints[0]["record"]["epoch"] == 1
+    (row,) = report.comparison
+    result = report.checkpoints[row.name]
+    assert row.threshold == result.threshold == 0.4 and "chosen on the validation drive" in result.threshold_source
+    assert row.moving_iou == result.metrics.overall.moving_iou  # decided at 0.4 ...
+    assert row.moving_iou_at_half == result.metrics.iou_at("moving", 0.5)  # ... and shown at 0.5 beside it
+    every_drive = dataclasses.replace(QUICK, drives="*", threshold=0.3)
     named = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "all", every_drive)
-    notes = next(iter(named["checkpoints"].values()))["notes"]
-    assert notes == [f"evaluated on drives it was trained on: {DRIVES[0]}"]
+    result = next(iter(named.checkpoints.values()))
+    assert result.notes == [f"evaluated on drives it was trained on: {DRIVES[0]}"]
+    assert result.threshold == 0.3 and result.threshold_source == "--threshold 0.3"
+
+
+def test_the_same_frames_at_another_precision_are_scored_beside(synthetic, trained_run, tmp_path):
+    config = dataclasses.replace(QUICK, compare_precisions=("fp32", "bf16"))
+    result = next(
+        iter(evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path, config).checkpoints.values())
+    )
+    fp32, bf16 = result.precisions
+    assert (fp32.precision, bf16.precision) == ("fp32", "bf16")
+    assert fp32.moving_iou == result.metrics.overall.moving_iou and fp32.max_probability_difference == 0
+    assert 0 < bf16.max_probability_difference < 0.1  # bfloat16 keeps 8 bits of mantissa: close, not equal
+
+
+def test_eval_needs_no_train_package():
+    """`pip install packages/core packages/model packages/flow packages/eval` evaluates: nox's eval session has no train."""
+    from importlib.metadata import requires
+
+    assert not [r for r in requires("bevmod-eval") or [] if r.startswith("bevmod-train")]
+    if os.environ.get("BEVMOD_ISOLATED_ENV") != "1":
+        pytest.skip("the environment holds every package; nox runs this in eval's own environment")
+    assert importlib.util.find_spec("bevmod_train") is None
 
 
 def test_flow_of_other_settings_than_training_is_refused(synthetic, trained_run, tmp_path):
@@ -157,24 +211,20 @@ def test_flow_of_other_labels_is_refused(synthetic, random_checkpoints, tmp_path
 
 
 def test_checkpoints_on_different_grids_and_unknown_drives_are_refused(synthetic, random_checkpoints, tmp_path):
-    model = small(preset("tiny", "flow").model)
-    coarse = random_checkpoint(
-        tmp_path / "coarse.pt", dataclasses.replace(model, grid=dataclasses.replace(model.grid, cell=1.0))
-    )
+    model = small("flow")
+    coarse = random_checkpoint(tmp_path / "coarse.pt", with_grid_cell(model, 1.0))
     with pytest.raises(ConfigError, match="different BEV grids"):
         evaluate([random_checkpoints["flow"], coarse], synthetic.labels, synthetic.flow, tmp_path / "r", QUICK)
     with pytest.raises(ConfigError, match="matches no drive"):
         evaluate([coarse], synthetic.labels, synthetic.flow, tmp_path / "r", dataclasses.replace(QUICK, drives="x*"))
-    finer = random_checkpoint(
-        tmp_path / "fine.pt", dataclasses.replace(model, grid=dataclasses.replace(model.grid, cell=0.2))
-    )
+    finer = random_checkpoint(tmp_path / "fine.pt", with_grid_cell(model, 0.2))
     with pytest.raises(ConfigError, match="grid the labels cannot be scored on"):
         evaluate([finer], synthetic.labels, synthetic.flow, tmp_path / "r", QUICK)
-    assert not (tmp_path / "r").exists()  # nothing written before the inputs are checked
+    assert not (tmp_path / "r" / "report.json").exists()  # no report before the inputs are checked
 
 
 def test_two_checkpoints_of_one_name_get_distinct_names(synthetic, random_checkpoints, tmp_path):
     config = dataclasses.replace(QUICK, drives="*_0002_sync")
     twice = [random_checkpoints["flow"], random_checkpoints["flow"]]
-    names = [row["name"] for row in evaluate(twice, synthetic.labels, synthetic.flow, tmp_path, config)["comparison"]]
+    names = [row.name for row in evaluate(twice, synthetic.labels, synthetic.flow, tmp_path, config).comparison]
     assert names == ["random-flow", "random-flow-2"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bevmod_core.grid import BEVGrid
-from bevmod_eval.metrics import BevMetrics, PrecisionRecall, RegionScore, range_rows
+from bevmod_eval.metrics import BevMetrics, RegionScore, range_rows
 
 # A 4 x 4 grid: forward 0-4 m in 1 m cells, rows 0-1 are 2-4 m, rows 2-3 are 0-2 m.
 GRID = BEVGrid(x_min=-2, x_max=2, z_min=0, z_max=4, cell=1)
@@ -37,13 +37,13 @@ def test_accumulated_and_per_frame_means_differ_and_empty_frames_are_skipped_and
     assert score.add(mask((2, 2)), empty(), empty(), empty()) == 0.0
     s = score.summary()
     # accumulated: TP 4, FP 1 + 1, FN 1 -> 4 / 7
-    assert s["moving_iou"] == pytest.approx(4 / 7)
-    assert s["frame_mean_moving_iou"] == pytest.approx((1 + 0 + 0) / 3)
-    assert (s["frames_scored"], s["frames_empty"]) == (3, 1)
-    assert s["moving_precision"] == pytest.approx(4 / 6)
-    assert s["moving_recall"] == pytest.approx(4 / 5)
+    assert s.moving_iou == pytest.approx(4 / 7)
+    assert s.frame_mean_moving_iou == pytest.approx((1 + 0 + 0) / 3)
+    assert (s.frames_scored, s.frames_empty) == (3, 1)
+    assert s.moving_precision == pytest.approx(4 / 6)
+    assert s.moving_recall == pytest.approx(4 / 5)
     # no static cell anywhere, predicted or true: static IoU and the two-class mean are undefined
-    assert s["static_iou"] is None and s["mean_iou_moving_static"] is None
+    assert s.static_iou is None and s.mean_iou_moving_static is None
 
 
 def test_two_class_and_moving_background_means():
@@ -51,9 +51,9 @@ def test_two_class_and_moving_background_means():
     # moving: TP 1, FN 1 -> 1/2; static: exact -> 1; 16 cells, not-moving: TN 14, FN 1 -> 14/15
     score.add(mask((0, 0)), mask((3, 3)), mask((0, 0), (0, 1)), mask((3, 3)))
     s = score.summary()
-    assert s["moving_iou"] == 0.5 and s["static_iou"] == 1.0
-    assert s["mean_iou_moving_static"] == pytest.approx(0.75)
-    assert s["mean_iou_moving_background"] == pytest.approx((0.5 + 14 / 15) / 2)
+    assert s.moving_iou == 0.5 and s.static_iou == 1.0
+    assert s.mean_iou_moving_static == pytest.approx(0.75)
+    assert s.mean_iou_moving_background == pytest.approx((0.5 + 14 / 15) / 2)
 
 
 def test_channels_are_thresholded_independently_at_or_above_the_threshold():
@@ -63,9 +63,9 @@ def test_channels_are_thresholded_independently_at_or_above_the_threshold():
     prob_moving[0, 1] = 0.4999  # below: negative
     prob_static = prob_moving.copy()  # the same cell predicted moving and static counts in both
     metrics.add("f", prob_moving, prob_static, mask((0, 0), (0, 1)), mask((0, 0)), NO_CLASS)
-    s = metrics.summary()["overall"]
-    assert s["cells"]["moving"] == {"tp": 1, "fp": 0, "fn": 1, "tn": 14}
-    assert s["cells"]["static"] == {"tp": 1, "fp": 0, "fn": 0, "tn": 15}
+    s = metrics.summary().overall
+    assert s.cells["moving"] == {"tp": 1, "fp": 0, "fn": 1, "tn": 14}
+    assert s.cells["static"] == {"tp": 1, "fp": 0, "fn": 0, "tn": 15}
 
 
 def test_range_rows_use_cell_centres():
@@ -83,11 +83,11 @@ def test_per_range_scores_only_their_rows():
     gt = mask((0, 0), (3, 0))  # one far cell (2-4 m), one near cell (0-2 m)
     pred = mask((0, 0), (2, 3))  # far cell found; near cell missed, a near false positive
     metrics.add("f", pred.astype(float), np.zeros(GRID.shape), gt, empty(), NO_CLASS)
-    ranges = metrics.summary()["per_range"]
-    assert ranges["2-4 m"]["moving_iou"] == 1.0
-    assert ranges["0-2 m"]["moving_iou"] == 0.0
-    assert ranges["0-2 m"]["cells"]["moving"] == {"tp": 0, "fp": 1, "fn": 1, "tn": 6}
-    assert metrics.summary()["overall"]["moving_iou"] == pytest.approx(1 / 3)
+    ranges = metrics.summary().per_range
+    assert ranges["2-4 m"].moving_iou == 1.0
+    assert ranges["0-2 m"].moving_iou == 0.0
+    assert ranges["0-2 m"].cells["moving"] == {"tp": 0, "fp": 1, "fn": 1, "tn": 6}
+    assert metrics.summary().overall.moving_iou == pytest.approx(1 / 3)
 
 
 def test_per_class_ignores_other_objects_cells():
@@ -102,39 +102,15 @@ def test_per_class_ignores_other_objects_cells():
     pred_moving = mask((0, 0), (0, 1), (1, 3), (3, 0))
     metrics = BevMetrics(GRID, classes={"Car": car, "Van": van})
     metrics.add("f", pred_moving.astype(float), np.zeros(GRID.shape), gt_moving, gt_static, gt_class)
-    per_class = metrics.summary()["per_class"]
+    per_class = metrics.summary().per_class
     # car: region = car cells + background; TP 2, FP 1 (background), FN 0 -> 2/3; the van cells are ignored
-    assert per_class["Car"]["moving_iou"] == pytest.approx(2 / 3)
-    assert per_class["Car"]["moving_recall"] == 1.0
+    assert per_class["Car"].moving_iou == pytest.approx(2 / 3)
+    assert per_class["Car"].moving_recall == 1.0
     # van: TP 0, FN 1 (moving van), FP 2 (background + static van predicted moving) -> 0
-    assert per_class["Van"]["moving_iou"] == 0.0
-    assert per_class["Van"]["moving_recall"] == 0.0
-    assert per_class["Van"]["static_recall"] == 0.0  # the static van cell was not predicted static
-    assert (per_class["Van"]["moving_cells"], per_class["Van"]["static_cells"]) == (1, 1)
-
-
-def test_precision_recall_curve_and_average_precision():
-    pr = PrecisionRecall(bins=4)
-    # bins: 0.9 -> 3, 0.6 -> 2, 0.3 -> 1, 0.1 -> 0
-    pr.add(np.array([0.9, 0.6, 0.3, 0.1]), np.array([True, False, True, False]))
-    curve = pr.curve()
-    assert curve["thresholds"] == [0.0, 0.25, 0.5, 0.75]
-    assert curve["precision"] == pytest.approx([2 / 4, 2 / 3, 1 / 2, 1])
-    assert curve["recall"] == pytest.approx([1, 1, 1 / 2, 1 / 2])
-    # recall 0 -> 1/2 at precision 1, 1/2 -> 1 at precision 2/3 (as sklearn's average_precision_score)
-    assert curve["average_precision"] == pytest.approx(0.5 * 1 + 0.5 * 2 / 3)
-
-
-def test_precision_recall_edges():
-    pr = PrecisionRecall(bins=4)
-    pr.add(np.array([1.0, 0.5]), np.array([True, True]))  # 1.0 falls in the last bin, 0.5 in bin 2
-    assert pr.positives.tolist() == [0, 0, 1, 1]
-    curve = pr.curve()
-    assert curve["precision"][-1] == 1.0 and curve["recall"][-1] == 0.5
-    empty_pr = PrecisionRecall(bins=4)
-    empty_pr.add(np.array([0.2]), np.array([False]))
-    assert empty_pr.curve()["average_precision"] is None  # no positive cell: AP undefined
-    assert empty_pr.curve()["recall"] == [None] * 4
+    assert per_class["Van"].moving_iou == 0.0
+    assert per_class["Van"].moving_recall == 0.0
+    assert per_class["Van"].static_recall == 0.0  # the static van cell was not predicted static
+    assert (per_class["Van"].moving_cells, per_class["Van"].static_cells) == (1, 1)
 
 
 def test_frame_results_and_shape_checks():
@@ -143,6 +119,6 @@ def test_frame_results_and_shape_checks():
         ("d", 3), mask((0, 0)).astype(float), np.zeros(GRID.shape), mask((0, 0), (0, 1)), empty(), NO_CLASS
     )
     assert (result.key, result.moving_iou, result.gt_moving_cells, result.pred_moving_cells) == (("d", 3), 0.5, 2, 1)
-    assert metrics.summary()["frames"] == 1
+    assert metrics.summary().frames == 1
     with pytest.raises(ValueError, match="grid"):
         metrics.add("bad", np.zeros((3, 4)), np.zeros(GRID.shape), empty(), empty(), NO_CLASS)

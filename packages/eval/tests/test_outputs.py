@@ -11,9 +11,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from bevmod_core.foxglove import T_camera_grid, grid_layers
 from bevmod_core.grid import BEVGrid
-from bevmod_eval.figures import ShownFrame, choose_frames, pr_curves, qualitative_grid, range_bars, save_png
-from bevmod_eval.metrics import BevMetrics, FrameResult
-from bevmod_eval.predictions import (
+from bevmod_core.predictions import (
     METADATA_NAME,
     TOPIC_LABELS_IMAGE,
     PredictionsWriter,
@@ -21,7 +19,9 @@ from bevmod_eval.predictions import (
     bev_topic,
     camera_topic,
 )
-from bevmod_eval.render import EGO, MOVING, STATIC, bev_image
+from bevmod_core.render import EGO, MOVING, STATIC, bev_image
+from bevmod_eval.figures import ShownFrame, choose_frames, pr_curves, qualitative_grid, range_bars, save_png
+from bevmod_eval.metrics import BevMetrics, FrameResult
 
 GRID = BEVGrid(x_min=-5, x_max=5, z_min=0, z_max=10, cell=0.5)
 
@@ -83,10 +83,13 @@ def test_figures_are_pngs_an_image_reader_opens(tmp_path):
     paths = [
         save_png(qualitative_grid([_shown("hard", 0.1), _shown("good", 0.9)], GRID, "ckpt"), tmp_path / "q.png"),
         save_png(
-            range_bars({n: s["per_range"] for n, s in summaries.items()}, [("moving_iou", "moving IoU")]),
+            range_bars({n: s.per_range for n, s in summaries.items()}, [("moving_iou", "moving IoU")]),
             tmp_path / "r.png",
         ),
-        save_png(pr_curves({n: s["pr_curves"] for n, s in summaries.items()}, 0.5), tmp_path / "pr.png"),
+        save_png(
+            pr_curves({n: s.pr_curves for n, s in summaries.items()}, dict.fromkeys(summaries, 0.5)),
+            tmp_path / "pr.png",
+        ),
     ]
     for path in paths:
         image = cv2.imread(str(path))

@@ -43,7 +43,9 @@ def test_moving_precision_and_recall_reach_99_percent_with_annotation_noise(nois
     truth = {d.name: read_ground_truth(d.path) for d in find_drives(root)}
     with LabelsReader(out) as labels:
         result = motion_agreement(labels, truth)
-    print(f"\nobject-frames {result.object_frames}: tp {result.counts.tp} fp {result.counts.fp} fn {result.counts.fn} tn {result.counts.tn}")
+    print(
+        f"\nobject-frames {result.object_frames}: tp {result.counts.tp} fp {result.counts.fp} fn {result.counts.fn} tn {result.counts.tn}"
+    )
     print(
         f"precision {result.precision:.4f} recall {result.recall:.4f}; wrong (drive, track, frame, said moving): {result.errors}"
     )

@@ -7,7 +7,7 @@ import torch
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model
-from bevmod_model.model import FlatGroundIPM, LiftSplat, bev_grid_at_stride, projection_at_stride
+from bevmod_model.views import FlatGroundIPM, LiftSplat, bev_grid_at_stride, projection_at_stride
 
 from .helpers import KITTI_P, inputs, light_config, projection
 

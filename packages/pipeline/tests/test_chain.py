@@ -5,12 +5,16 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from bevmod_core.errors import InputError, StaleArtifactError
+from bevmod_core.foxglove import grid_layers
 from bevmod_core.labels import LabelsReader
+from bevmod_core.predictions import bev_topic
+from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
 
 TINY = ChainConfig(drives=3, val_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4, workers=0,
@@ -28,8 +32,8 @@ def test_every_artifact_is_there(chain):
                  "report/predictions.mcap", "runs/flow/best.pt", "runs/front/best.pt"):  # fmt: skip
         assert (out / name).is_file(), name
     assert len(list((out / "kitti" / "2011_09_26").glob("*_sync"))) == 3
-    assert [row["name"] for row in chain.report["comparison"]] == ["flow-best", "front-best"]
-    assert chain.report["meta"]["frames"]["drives"] == ["2011_09_26_drive_0003_sync"]  # the held-out drive only
+    assert [row.name for row in chain.report.comparison] == ["flow-best", "front-best"]
+    assert chain.report.meta.frames.drives == ["2011_09_26_drive_0003_sync"]  # the held-out drive only
     index = (out / "INDEX.md").read_text()
     assert "runs/front/" in index and "Foxglove" in index
 
@@ -87,3 +91,32 @@ def test_predict_refuses_what_it_cannot_read(chain, tmp_path):
     with pytest.raises(InputError):
         predict(chain.runs["flow"] / "best.pt", tmp_path / "nowhere", tmp_path / "out")
     assert not (tmp_path / "out" / "predictions.mcap").exists()
+
+
+def _moving_probabilities(path: Path, topic: str) -> dict[tuple[str, int], np.ndarray]:
+    """(drive, log time) -> the moving-probability layer (x 255) of each Grid on ``topic``."""
+    found = {}
+    with open(path, "rb") as f:
+        for _, channel, message, grid in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+            topics=[topic]
+        ):
+            found[(channel.metadata["drive"], message.log_time)] = grid_layers(grid)["moving_prob"]
+    return found
+
+
+def test_eval_predict_and_the_demo_table_agree_on_the_same_frames(chain, tmp_path):
+    """One prediction path: the report's predictions (whose decisions make the demo's table and the figures) and
+    `bevmod predict`'s on the same held-out frames are the same numbers; predict computes the flow afresh."""
+    held_out = chain.report.meta.frames.drives
+    for variant in ("flow", "front"):
+        out = tmp_path / variant
+        predict(chain.runs[variant] / "best.pt", chain.labels, out, drives=held_out[0])
+        name = f"{variant}-best"
+        from_eval = _moving_probabilities(chain.out_dir / "report" / "predictions.mcap", bev_topic(name))
+        from_predict = _moving_probabilities(out / "predictions.mcap", bev_topic("prediction"))
+        assert from_eval.keys() == from_predict.keys() and len(from_eval) == chain.report.meta.frames.evaluated
+        for key, layer in from_eval.items():
+            assert np.abs(layer.astype(int) - from_predict[key].astype(int)).max() <= 1, (variant, key)
+        # and the table decides at the threshold the checkpoint carries, as predict does
+        row = next(r for r in chain.report.comparison if r.name == name)
+        assert row.threshold == load_checkpoint(chain.runs[variant] / "best.pt").record.threshold

@@ -14,18 +14,10 @@ from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import OBJECT_TYPES
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_core.labels import BevLabels, LabelsReader
+from bevmod_core.samples import Sample, check_pair, usable_samples
 from bevmod_label import LabelConfig
 from bevmod_model.inputs import rgb_tensor
-from bevmod_train.data import (
-    FrameDataset,
-    Sample,
-    check_front_view_classes,
-    check_pair,
-    chosen_layers,
-    class_ids,
-    split_drives,
-    usable_samples,
-)
+from bevmod_train.data import FrameDataset, check_front_view_classes, split_drives, target_classes
 from bevmod_train.transforms import flip_about_principal_point, flipped_projection
 
 
@@ -102,9 +94,9 @@ def test_vehicle_classes_are_car_van_truck():
         static=np.array([[False, False, True]]),
         class_id=np.array([[car, pedestrian, van]], dtype=np.uint8),
     )
-    moving, static = chosen_layers(bev, class_ids(small_config(classes="vehicles")))
+    moving, static = bev.of_classes(target_classes(small_config(classes="vehicles")))
     assert moving.tolist() == [[True, False, False]] and static.tolist() == [[False, False, True]]
-    moving, static = chosen_layers(bev, class_ids(small_config(classes="all")))
+    moving, static = bev.of_classes(target_classes(small_config(classes="all")))
     assert moving.tolist() == [[True, True, False]] and static.tolist() == [[False, False, True]]
 
 

@@ -15,8 +15,9 @@ from train_inputs import small_config
 
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.labels import LabelsReader
+from bevmod_core.samples import usable_samples
 from bevmod_model import OUTPUT_CHANNELS, load_checkpoint
-from bevmod_train.data import FrameDataset, usable_samples
+from bevmod_train.data import FrameDataset
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.metrics import IoUCounter
 
@@ -67,6 +68,6 @@ def test_two_processes_train_one_run_written_by_rank_0(three_drives, tmp_path):
             for batch in DataLoader(dataset, batch_size=1):
                 logits = net(batch["rgb"], batch["motion"], batch["P"])
                 counter.update(logits, batch["target"], criterion(logits, batch["target"]))
-    last = checkpoint.extra["metrics"]
+    last = checkpoint.record.metrics
     assert counter.iou() == [last["val_moving_iou"], last["val_static_iou"]]
     assert abs(counter.loss() - last["val_loss"]) < 1e-5

@@ -33,11 +33,14 @@ def test_weighted_bce_against_its_formula():
     assert WeightedBCE(weights)(logits, target).item() == pytest.approx(expected / 4)
 
 
-def test_iou_counter_sums_over_batches_and_counts_an_empty_channel_as_one():
+def test_iou_counter_sums_over_batches_and_leaves_an_empty_channel_undefined():
     counter = IoUCounter(2, torch.device("cpu"))
     logits = torch.tensor([[[[5.0, 5.0, -5.0]], [[-5.0, -5.0, -5.0]]]])
     target = torch.tensor([[[[1.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]]]])
     counter.update(logits, target, torch.tensor(0.5))
     counter.update(logits, target, torch.tensor(1.5))
-    assert counter.iou() == [pytest.approx(1 / 3), 1.0]  # moving: 1 of 3 cells; static: nothing to find
+    # moving: 1 of 3 cells; static: nothing to find and nothing found, 0/0 (as in bevmod eval)
+    assert counter.iou() == [pytest.approx(1 / 3), None]
     assert counter.loss() == pytest.approx(1.0)
+    # Every threshold from 0.01 to 0.99 gives the same 1/3 (the third cell's logit is below them all): the lowest wins.
+    assert counter.score_histogram(0).best_threshold() == (0.01, pytest.approx(1 / 3))

@@ -53,9 +53,13 @@ def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_p
 
     folder = tmp_path / "run"
     checkpoint = load_checkpoint(folder / "last.pt", expect_config=config.model)
-    assert checkpoint.extra["epoch"] == 2 and checkpoint.extra["train_config"] == config.to_dict()
+    record = checkpoint.record
+    assert record.epoch == 2 and record.train_config == config.to_dict() and record.variant == config.variant
+    assert (record.train_drives, record.val_drives) == (DRIVES[:2], (DRIVES[2],))
+    assert 0 < record.threshold < 1 and "validation drives" in record.threshold_chosen_on
+    assert record.threshold == record.metrics["val_threshold"]
     best = load_checkpoint(folder / "best.pt", expect_config=config.model)
-    assert best.extra["epoch"] == summary["best"]["epoch"]
+    assert best.record.epoch == summary["best"]["epoch"]
     rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and all(math.isfinite(r["val_loss"]) for r in rows)
     assert (folder / "metrics.csv").read_text().splitlines()[0].startswith("epoch,train_loss,val_loss,val_moving_iou")
@@ -130,7 +134,7 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(three_drives, 
     assert summary["status"] == "stopped: non-finite training loss (nan) at epoch 2 step 1"
     assert summary["epochs_done"] == 1
     assert any("the last good checkpoint is last.pt (epoch 1)" in line for line in progress.lines)
-    assert load_checkpoint(tmp_path / "run" / "last.pt").extra["epoch"] == 1
+    assert load_checkpoint(tmp_path / "run" / "last.pt").record.epoch == 1
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
 
 

@@ -1,4 +1,4 @@
-"""Augmentation keeps the camera-to-BEV relation true; the BEV target resampling; the photometric jitter."""
+"""Augmentation keeps the camera-to-BEV relation true; the photometric jitter."""
 
 from __future__ import annotations
 
@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD, rgb_tensor
 from bevmod_train.transforms import (
-    GridResampler,
     flip_about_principal_point,
     flip_flow,
     flipped_projection,
@@ -77,37 +75,6 @@ def test_flow_mirrors_with_u_negated():
     flipped = flip_flow(flow, cx=9.0)
     np.testing.assert_allclose(flipped[3, 14], (-2.5, -1.0))  # column 2 cx - 4, moving left and up
     assert np.count_nonzero(flipped) == 2
-
-
-def test_resampler_passes_the_same_grid_through_and_takes_the_majority_of_area():
-    fine = BEVGrid(cell=0.25)
-    layer = np.zeros(fine.shape, dtype=bool)
-    assert GridResampler(fine, fine)(layer) is layer
-    layer[0:2, 0:2] = [[True, True], [False, False]]  # half of the coarse cell (0, 0)
-    layer[0:2, 2:4] = [[True, False], [False, False]]  # a quarter of (0, 1)
-    coarse = GridResampler(fine, BEVGrid(cell=0.5))(layer)
-    assert coarse.shape == (100, 100)
-    assert coarse[0, 0] and not coarse[0, 1] and coarse.sum() == 1
-
-
-def test_resampler_crops_a_smaller_aligned_grid():
-    fine = BEVGrid(cell=0.25)
-    layer = np.zeros(fine.shape, dtype=bool)
-    row, col = 80, 60  # x = -10.. -9.75 m, z = 29.75..30 m
-    layer[row, col] = True
-    near = BEVGrid(x_min=-12.5, x_max=12.5, z_min=0.0, z_max=30.0, cell=0.25)
-    cropped = GridResampler(fine, near)(layer)
-    assert cropped.shape == near.shape and cropped[row - 80, col - 50]
-
-
-@pytest.mark.parametrize(
-    "target",
-    [BEVGrid(cell=0.3, x_min=-24.0, x_max=24.0, z_max=48.0), BEVGrid(x_min=-25.1, x_max=24.9), BEVGrid(z_max=60.0)],
-    ids=["cell-not-a-multiple", "edges-between-cells", "outside-the-extent"],
-)
-def test_resampler_refuses_a_grid_that_is_no_coarsening(target):
-    with pytest.raises(ConfigError, match="not a coarsening"):
-        GridResampler(BEVGrid(), target)
 
 
 def test_jitter():

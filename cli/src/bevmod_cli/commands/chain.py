@@ -77,21 +77,23 @@ def _run(out_dir: Path, config: ChainConfig, what: str) -> None:
         "variant",
         "mIoU (moving, static)",
         "moving IoU",
+        "moving AP",
         "static IoU",
         "fps (model, b=1)",
         "fps (pipeline)",
     ):
         table.add_column(column)
-    for row in result.report["comparison"]:
-        fps_model = row["fps_model"].get("1") or row["fps_model"].get(1)
+    for row in result.report.comparison:
+        fps_model = row.fps_model.get("1")
         table.add_row(
-            row["name"],
-            row["variant"],
-            _pct(row["mean_iou_moving_static"]),
-            _pct(row["moving_iou"]),
-            _pct(row["static_iou"]),
+            row.name,
+            row.variant,
+            _pct(row.mean_iou_moving_static),
+            _pct(row.moving_iou),
+            _pct(row.moving_ap),
+            _pct(row.static_iou),
             "n/a" if fps_model is None else f"{fps_model:.1f}",
-            "n/a" if row["fps_pipeline"] is None else f"{row['fps_pipeline']:.1f}",
+            "n/a" if row.fps_pipeline is None else f"{row.fps_pipeline:.1f}",
         )
     out.print(table)
     out.print(f"every artifact is in {out_dir}; {out_dir / 'INDEX.md'} says what each file is and how to open it")

@@ -9,7 +9,6 @@ import typer
 
 from bevmod_cli.ui import RichProgress, out
 from bevmod_eval import EvalConfig, evaluate
-from bevmod_eval.report import HEADLINE
 
 
 def eval_checkpoints(
@@ -24,6 +23,14 @@ def eval_checkpoints(
         typer.Option("--drives", help="Glob on drive names to score (default: the checkpoints' validation drives)."),
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    precision: Annotated[
+        str,
+        typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native)."),
+    ] = EvalConfig.precision,
+    threshold: Annotated[
+        float | None,
+        typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
+    ] = None,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Frames per forward pass while scoring.")] = 8,
     workers: Annotated[int, typer.Option("--workers", help="Data-loader processes preparing the inputs.")] = 0,
     classes: Annotated[
@@ -38,6 +45,8 @@ def eval_checkpoints(
     config = EvalConfig(
         drives=drives,
         device=device,
+        precision=precision,
+        threshold=threshold,
         batch_size=batch_size,
         workers=workers,
         classes=classes,
@@ -46,17 +55,18 @@ def eval_checkpoints(
     )
     with RichProgress() as progress:
         report = evaluate(checkpoints, labels, flow, out_dir, config, progress)
-    meta = report["meta"]
+    frames = report.meta.frames
     out.print(
-        f"wrote {out_dir / 'report.md'}: {meta['frames']['evaluated']} frames of {', '.join(meta['frames']['drives'])} "
-        f"on {meta['device']['name']}",
+        f"wrote {out_dir / 'report.md'}: {frames.evaluated} frames of {', '.join(frames.drives)} "
+        f"on {report.meta.device['name']}",
         highlight=False,
     )
-    for row in report["comparison"]:
-        pipeline = "n/a" if row["fps_pipeline"] is None else f"{row['fps_pipeline']:.1f}"
+    for row in report.comparison:
+        pipeline = "n/a" if row.fps_pipeline is None else f"{row.fps_pipeline:.1f}"
         out.print(
-            f"  {row['name']} ({row['variant']}): mIoU {_pct(row[HEADLINE])}, moving IoU {_pct(row['moving_iou'])}, "
-            f"pipeline {pipeline} fps",
+            f"  {row.name} ({row.variant}): mIoU {_pct(row.mean_iou_moving_static)}, moving IoU {_pct(row.moving_iou)}"
+            f", moving AP {_pct(row.moving_ap)} at threshold {row.threshold:g} (moving IoU at 0.5: "
+            f"{_pct(row.moving_iou_at_half)}), pipeline {pipeline} fps",
             highlight=False,
             markup=False,
         )

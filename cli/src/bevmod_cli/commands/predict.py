@@ -16,13 +16,21 @@ def predict(
     source: Annotated[Path, typer.Argument(help="A KITTI raw root or drive folder, or a labels MCAP.")],
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for predictions.mcap and objects.jsonl.")],
     drives: Annotated[str, typer.Option("--drives", help="Glob on drive names.")] = "*",
-    threshold: Annotated[float, typer.Option("--threshold", help="On the moving probability.")] = 0.5,
+    threshold: Annotated[
+        float | None,
+        typer.Option(
+            "--threshold", help="On the sigmoids (default: the checkpoint's, chosen on its validation drives)."
+        ),
+    ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    precision: Annotated[
+        str, typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native).")
+    ] = "fp32",
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:
         summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
-                              progress=progress)  # fmt: skip
+                              precision=precision, progress=progress)  # fmt: skip
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
         f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "

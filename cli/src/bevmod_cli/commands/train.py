@@ -128,9 +128,14 @@ def train(
     result = f"{summary['status']}: {run_dir} after {summary['epochs_done']}/{config.epochs} epochs"
     if last is not None:
         result += (
-            f"; validation moving IoU {last['val_moving_iou']:.3f} (last.pt), best {best['val_moving_iou']:.3f} "
-            f"at epoch {best['epoch']} (best.pt); initialised {summary['initialisation']}"
+            f"; validation moving IoU {_iou(last['val_moving_iou_at_threshold'])} at threshold "
+            f"{last['val_threshold']:g} (last.pt), best {_iou(best['val_moving_iou_at_threshold'])} at epoch "
+            f"{best['epoch']} (best.pt); initialised {summary['initialisation']}"
         )
     out.print(result, highlight=False)
     if summary["status"] != "completed":
         raise typer.Exit(1)
+
+
+def _iou(value: float | None) -> str:
+    return "undefined (no moving cell to find, none found)" if value is None else f"{value:.3f}"

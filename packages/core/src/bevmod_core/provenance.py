@@ -1,17 +1,22 @@
 """Provenance: what made an artifact, so a later stage can refuse a mismatched input.
 
-Every artifact stores a `provenance` block (versions, the config that made
-it, the identities of its inputs) and an ``artifact_id``: a hash of exactly
-the parts that decide its content (stage, config, inputs), not of when or
-where it ran. A consumer records the ``artifact_id`` of what it read.
+Every artifact stores a `provenance` block (versions, the code that made it,
+the config, the identities of its inputs) and an ``artifact_id``: a hash of
+exactly the parts that decide its content (stage, config, inputs), not of
+when, where or by which commit it ran. A consumer records the ``artifact_id``
+of what it read. ``code`` names the bevmod version and, where bevmod runs from
+a git checkout (an editable install), the commit and whether the work tree
+had uncommitted changes.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import hashlib
 import json
 import platform
+import subprocess
 import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -25,6 +30,8 @@ _PACKAGES = (
     "bevmod-model",
     "bevmod-train",
     "bevmod-eval",
+    "bevmod-pipeline",
+    "bevmod",
 )
 
 
@@ -52,6 +59,32 @@ def versions() -> dict[str, str]:
     return found
 
 
+@functools.cache
+def code_version() -> dict[str, Any]:
+    """bevmod's version, and the git commit (with a dirty flag) where the code is a git checkout; else commit None."""
+    try:
+        bevmod_version = version("bevmod-core")
+    except PackageNotFoundError:
+        bevmod_version = "0.0.0+unknown"
+    here = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            result = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return result.stdout.strip() if result.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    if commit is None:  # an installed copy in site-packages, or no git
+        return {"version": bevmod_version, "commit": None, "dirty": None}
+    return {
+        "version": bevmod_version,
+        "commit": commit,
+        "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
+    }
+
+
 def make_provenance(stage: str, config: dict[str, Any], inputs: dict[str, Any]) -> dict[str, Any]:
     """The provenance block of an artifact; ``artifact_id`` hashes stage, config and inputs only."""
     return {
@@ -59,6 +92,7 @@ def make_provenance(stage: str, config: dict[str, Any], inputs: dict[str, Any]) 
         "artifact_id": sha256_json({"stage": stage, "config": config, "inputs": inputs})[:32],
         "config": config,
         "inputs": inputs,
+        "code": code_version(),
         "versions": versions(),
         "created_utc": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),

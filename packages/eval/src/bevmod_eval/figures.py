@@ -9,7 +9,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -17,8 +16,9 @@ from matplotlib.figure import Figure
 
 from bevmod_core.atomic import atomic_path
 from bevmod_core.grid import BEVGrid
+from bevmod_core.render import bev_image
 from bevmod_eval.metrics import FrameResult
-from bevmod_eval.render import bev_image
+from bevmod_eval.schema import Curve, RegionSummary
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def qualitative_grid(shown: Sequence[ShownFrame], grid: BEVGrid, title: str) -> 
 
 
 def range_bars(
-    per_range: dict[str, dict[str, dict[str, Any]]],
+    per_range: dict[str, dict[str, RegionSummary]],
     metrics: Sequence[tuple[str, str]],
     reference: tuple[str, dict[str, float]] | None = None,
 ) -> Figure:
@@ -121,7 +121,7 @@ def range_bars(
     x = np.arange(len(bins))
     for ax, (key, label) in zip(axes, metrics, strict=True):
         for i, name in enumerate(names):
-            values = [per_range[name][b][key] for b in bins]
+            values = [getattr(per_range[name][b], key) for b in bins]
             heights = [np.nan if v is None else 100 * v for v in values]
             offsets = x + (i - (len(names) - 1) / 2) * width
             ax.bar(offsets, heights, width, label=name)
@@ -142,8 +142,8 @@ def range_bars(
     return figure
 
 
-def pr_curves(curves: dict[str, dict[str, dict[str, Any]]], threshold: float) -> Figure:
-    """Precision against recall per class (moving, static), a curve per checkpoint, the operating point marked."""
+def pr_curves(curves: dict[str, dict[str, Curve]], thresholds: dict[str, float]) -> Figure:
+    """Precision against recall per class (moving, static), a curve per checkpoint, its operating point marked."""
     classes = list(next(iter(curves.values())))
     figure = Figure(figsize=(4.0 * len(classes), 3.6), layout="constrained")
     axes = figure.subplots(1, len(classes), squeeze=False)[0]
@@ -151,23 +151,21 @@ def pr_curves(curves: dict[str, dict[str, dict[str, Any]]], threshold: float) ->
         for name, by_class in curves.items():
             curve = by_class[cls]
             points = [
-                (r, p)
-                for r, p in zip(curve["recall"], curve["precision"], strict=True)
-                if r is not None and p is not None
+                (r, p) for r, p in zip(curve.recall, curve.precision, strict=True) if r is not None and p is not None
             ]
             if not points:
                 continue
             recall, precision = np.array(points).T
-            ap = curve["average_precision"]
+            ap = curve.average_precision
             (line,) = ax.plot(recall, precision, label=f"{name} (AP {ap:.2f})" if ap is not None else name)
-            k = round(threshold * len(curve["thresholds"]))
-            if k < len(curve["thresholds"]) and curve["recall"][k] is not None and curve["precision"][k] is not None:
-                ax.plot(curve["recall"][k], curve["precision"][k], "o", color=line.get_color())
+            k = round(thresholds[name] * len(curve.thresholds))
+            if k < len(curve.thresholds) and curve.recall[k] is not None and curve.precision[k] is not None:
+                ax.plot(curve.recall[k], curve.precision[k], "o", color=line.get_color())
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1.02)
         ax.set_xlabel("recall")
         ax.set_ylabel("precision")
-        ax.set_title(f"{cls} (dot: threshold {threshold:g})", fontsize=9)
+        ax.set_title(f"{cls} (dot: the decision threshold)", fontsize=9)
         ax.grid(alpha=0.3)
         if ax.get_legend_handles_labels()[0]:  # no curve at all when the class has no positives anywhere
             ax.legend(fontsize=7, loc="lower left")

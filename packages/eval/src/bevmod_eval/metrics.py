@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 
 from bevmod_core.grid import BEVGrid
-from bevmod_core.metrics import Confusion, mean_defined, ratio
+from bevmod_core.metrics import Confusion, ScoreHistogram, mean_defined, ratio
+from bevmod_eval.schema import ClassSummary, Curve, MetricsSummary, RegionSummary
 
 
 @dataclass
@@ -62,21 +63,21 @@ class RegionScore:
             self.frame_moving_ious.append(frame_iou)
         return frame_iou
 
-    def summary(self) -> dict[str, Any]:
-        return {
-            "moving_iou": self.moving.iou,
-            "static_iou": self.static.iou,
-            "mean_iou_moving_static": mean_defined(self.moving.iou, self.static.iou),
-            "mean_iou_moving_background": mean_defined(self.moving.iou, self.moving.negative_iou),
-            "frame_mean_moving_iou": float(np.mean(self.frame_moving_ious)) if self.frame_moving_ious else None,
-            "moving_precision": self.moving.precision,
-            "moving_recall": self.moving.recall,
-            "static_precision": self.static.precision,
-            "static_recall": self.static.recall,
-            "frames_scored": len(self.frame_moving_ious),
-            "frames_empty": self.frames_empty,
-            "cells": {"moving": self.moving.to_dict(), "static": self.static.to_dict()},
-        }
+    def summary(self) -> RegionSummary:
+        return RegionSummary(
+            moving_iou=self.moving.iou,
+            static_iou=self.static.iou,
+            mean_iou_moving_static=mean_defined(self.moving.iou, self.static.iou),
+            mean_iou_moving_background=mean_defined(self.moving.iou, self.moving.negative_iou),
+            frame_mean_moving_iou=float(np.mean(self.frame_moving_ious)) if self.frame_moving_ious else None,
+            moving_precision=self.moving.precision,
+            moving_recall=self.moving.recall,
+            static_precision=self.static.precision,
+            static_recall=self.static.recall,
+            frames_scored=len(self.frame_moving_ious),
+            frames_empty=self.frames_empty,
+            cells={"moving": self.moving.to_dict(), "static": self.static.to_dict()},
+        )
 
 
 @dataclass
@@ -109,61 +110,16 @@ class ClassScore:
         self.static_cells += int(np.count_nonzero(static_cells))
         self.static_hits += int(np.count_nonzero(static_cells & pred_static))
 
-    def summary(self) -> dict[str, Any]:
-        return {
-            "moving_iou": self.moving.iou,
-            "static_iou": self.static.iou,
-            "mean_iou_moving_static": mean_defined(self.moving.iou, self.static.iou),
-            "moving_recall": ratio(self.moving_hits, self.moving_cells),
-            "static_recall": ratio(self.static_hits, self.static_cells),
-            "moving_cells": self.moving_cells,
-            "static_cells": self.static_cells,
-        }
-
-
-@dataclass
-class PrecisionRecall:
-    """Streaming precision-recall curve of one class: score histograms of positive and negative cells."""
-
-    bins: int = 100
-    positives: np.ndarray = field(init=False)
-    negatives: np.ndarray = field(init=False)
-
-    def __post_init__(self) -> None:
-        self.positives = np.zeros(self.bins, dtype=np.int64)
-        self.negatives = np.zeros(self.bins, dtype=np.int64)
-
-    def add(self, scores: np.ndarray, gt: np.ndarray) -> None:
-        scores, gt = np.asarray(scores, dtype=np.float64), np.asarray(gt, dtype=bool)
-        index = np.clip(np.floor(scores * self.bins).astype(np.int64), 0, self.bins - 1)
-        self.positives += np.bincount(index[gt], minlength=self.bins)
-        self.negatives += np.bincount(index[~gt], minlength=self.bins)
-
-    def curve(self) -> dict[str, Any]:
-        """Thresholds k/bins (k = 0 .. bins-1) with precision and recall there (None where undefined), and AP."""
-        tp = np.cumsum(self.positives[::-1])[::-1]  # cells scoring in bin >= k that are positive
-        fp = np.cumsum(self.negatives[::-1])[::-1]
-        total = int(self.positives.sum())
-        precision = [ratio(t, t + f) for t, f in zip(tp, fp, strict=True)]
-        recall = [ratio(t, total) for t in tp]
-        return {
-            "thresholds": [k / self.bins for k in range(self.bins)],
-            "precision": precision,
-            "recall": recall,
-            "average_precision": self._average_precision(precision, recall),
-        }
-
-    @staticmethod
-    def _average_precision(precision: list[float | None], recall: list[float | None]) -> float | None:
-        if not recall or recall[0] is None:
-            return None  # no positive cell anywhere
-        area, previous_recall = 0.0, 0.0
-        for p, r in zip(reversed(precision), reversed(recall), strict=True):  # from the highest threshold down
-            assert r is not None
-            if p is not None and r > previous_recall:
-                area += (r - previous_recall) * p
-                previous_recall = r
-        return area
+    def summary(self) -> ClassSummary:
+        return ClassSummary(
+            moving_iou=self.moving.iou,
+            static_iou=self.static.iou,
+            mean_iou_moving_static=mean_defined(self.moving.iou, self.static.iou),
+            moving_recall=ratio(self.moving_hits, self.moving_cells),
+            static_recall=ratio(self.static_hits, self.static_cells),
+            moving_cells=self.moving_cells,
+            static_cells=self.static_cells,
+        )
 
 
 def range_rows(grid: BEVGrid, step: float = 10.0) -> list[tuple[str, slice]]:
@@ -206,7 +162,7 @@ class BevMetrics:
         self.overall = RegionScore()
         self.ranges = {label: (rows, RegionScore()) for label, rows in range_rows(grid, range_step)}
         self.per_class = {name: ClassScore() for name in self.classes}
-        self.pr = {"moving": PrecisionRecall(pr_bins), "static": PrecisionRecall(pr_bins)}
+        self.pr = {"moving": ScoreHistogram(pr_bins), "static": ScoreHistogram(pr_bins)}
         self.frames: list[FrameResult] = []
 
     def add(
@@ -261,11 +217,11 @@ class BevMetrics:
             "AP = sum((R_k - R_k+1) * P_k)",
         }
 
-    def summary(self) -> dict[str, Any]:
-        return {
-            "overall": self.overall.summary(),
-            "per_range": {label: score.summary() for label, (_, score) in self.ranges.items()},
-            "per_class": {name: score.summary() for name, score in self.per_class.items()},
-            "pr_curves": {name: pr.curve() for name, pr in self.pr.items()},
-            "frames": len(self.frames),
-        }
+    def summary(self) -> MetricsSummary:
+        return MetricsSummary(
+            overall=self.overall.summary(),
+            per_range={label: score.summary() for label, (_, score) in self.ranges.items()},
+            per_class={name: score.summary() for name, score in self.per_class.items()},
+            pr_curves={name: Curve(**histogram.curve(), iou=histogram.ious()) for name, histogram in self.pr.items()},
+            frames=len(self.frames),
+        )

@@ -1,19 +1,18 @@
-"""report.json and report.md: one report dict, written as JSON and rendered as Markdown from the same numbers.
+"""report.json and report.md: one typed `Report` (`bevmod_eval.schema`), written as JSON and rendered as Markdown.
 
-The dict (built by `bevmod_eval.evaluation.evaluate`) has ``meta`` (what was evaluated
-and how), ``comparison`` (a row per checkpoint: the paper's Table 2),
-``checkpoints`` (every figure of every checkpoint), ``figures`` (file names)
-and ``paper`` (the paper's numbers, to set ours beside).
+The Markdown is rendered from the same object as the JSON, so the two never
+disagree; the paper's numbers (`PAPER`) are set beside ours.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from bevmod_core.atomic import atomic_path
+from bevmod_core.errors import InputError
+from bevmod_eval.schema import Report
 
 HEADLINE = "mean_iou_moving_static"
 HEADLINE_WHY = (
@@ -53,25 +52,25 @@ PAPER: dict[str, Any] = {
 }
 
 
-def json_safe(value: Any) -> Any:
-    """NaN and infinities become null (JSON has neither); tuples become lists."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    return value
-
-
-def write_report(out_dir: Path, report: dict[str, Any]) -> tuple[Path, Path]:
+def write_report(out_dir: Path, report: Report) -> tuple[Path, Path]:
     """Write ``report.json`` and ``report.md`` into ``out_dir`` (each atomically); return their paths."""
     json_path, md_path = out_dir / "report.json", out_dir / "report.md"
     with atomic_path(json_path) as tmp:
-        tmp.write_text(json.dumps(json_safe(report), indent=1, allow_nan=False) + "\n")
+        tmp.write_text(json.dumps(report.to_json(), indent=1, allow_nan=False) + "\n")
     with atomic_path(md_path) as tmp:
         tmp.write_text(render_markdown(report))
     return json_path, md_path
+
+
+def read_report(path: Path) -> Report:
+    """A report.json read back into its types."""
+    try:
+        data = json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError("report does not exist", path) from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"report is not JSON ({exc})", path) from None
+    return Report.from_json(data, str(path))
 
 
 def pct(value: float | None) -> str:
@@ -88,30 +87,40 @@ def table(header: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def render_markdown(report: dict[str, Any]) -> str:
-    meta, checkpoints, figures = report["meta"], report["checkpoints"], report["figures"]
+def render_markdown(report: Report) -> str:
+    meta, checkpoints, figures = report.meta, report.checkpoints, report.figures
     names = list(checkpoints)
+    first = checkpoints[names[0]].metrics
     parts = [
         "# bevmod evaluation report",
         "",
-        f"{meta['frames']['evaluated']} frames of {len(meta['frames']['drives'])} drive(s) "
-        f"({', '.join(meta['frames']['drives'])}); {meta['frames']['selection']}.",
-        f"Labels `{meta['labels']['path']}` (artifact `{meta['labels']['artifact_id']}`), flow "
-        f"`{meta['flow']['path']}` (artifact `{meta['flow']['artifact_id']}`, {meta['flow']['backend']} at scale "
-        f"{meta['flow']['scale']:g}). Grid {_grid_text(meta['grid'])}. Device: {meta['device']['name']}.",
+        f"{meta.frames.evaluated} frames of {len(meta.frames.drives)} drive(s) "
+        f"({', '.join(meta.frames.drives)}); {meta.frames.selection}.",
+        f"Labels `{meta.labels['path']}` (artifact `{meta.labels['artifact_id']}`), flow "
+        f"`{meta.flow['path']}` (artifact `{meta.flow['artifact_id']}`, {meta.flow['backend']} at scale "
+        f"{meta.flow['scale']:g}). Grid {_grid_text(meta.grid)}. Device: {meta.device['name']}. "
+        f"bevmod {meta.code.get('version')}"
+        + (f" at commit `{meta.code['commit'][:10]}`" if meta.code.get("commit") else "")
+        + (" (uncommitted changes)" if meta.code.get("dirty") else "")
+        + ".",
         "",
         "## Comparison (the paper's Table 2)",
         "",
         "Percentages; fps on the device above. **mIoU** is the two-class mean (moving, static) of accumulated IoUs, "
-        "the figure set beside the paper's 54.5 (why: below). The paper does not say what its fps covers (nor on "
-        "which GPU); it is set beside the network alone at batch 1. The paper's rows are on KITTI, ours on the "
-        "labels above: set side by side, not compared as equals.",
+        "the figure set beside the paper's 54.5 (why: below). Each checkpoint is decided at its threshold (chosen on "
+        'its validation drives when it records one); the same network decided at 0.5 is in the columns "at 0.5". '
+        "The paper does not say what its fps covers (nor on which GPU); it is set beside the network alone at batch "
+        "1. The paper's rows are on KITTI, ours on the labels above: set side by side, not compared as equals.",
         "",
         _comparison_table(report),
         "",
-        *[f"- `{name}`: {note}." for name, result in checkpoints.items() for note in result["notes"]],
+        *[
+            f"- `{name}`: threshold {result.threshold:g}, {result.threshold_source}."
+            for name, result in checkpoints.items()
+        ],
+        *[f"- `{name}`: {note}." for name, result in checkpoints.items() for note in result.notes],
         "",
-        f"**Which number stands beside the paper's.** {meta['headline']['why']}",
+        f"**Which number stands beside the paper's.** {meta.headline['why']}",
         "",
         "## Per range (the paper's Table 3)",
         "",
@@ -123,17 +132,17 @@ def render_markdown(report: dict[str, Any]) -> str:
                 [
                     label,
                     *[
-                        f"{pct(checkpoints[n]['metrics']['per_range'][label][HEADLINE])} / "
-                        f"{pct(checkpoints[n]['metrics']['per_range'][label]['moving_iou'])}"
+                        f"{pct(checkpoints[n].metrics.per_range[label].mean_iou_moving_static)} / "
+                        f"{pct(checkpoints[n].metrics.per_range[label].moving_iou)}"
                         for n in names
                     ],
-                    str(report["paper"]["table3"].get(label, "–")),
+                    str(report.paper["table3"].get(label, "–")),
                 ]
-                for label in checkpoints[names[0]]["metrics"]["per_range"]
+                for label in first.per_range
             ],
         ),
         "",
-        f"![per-range IoU]({figures['per_range']})",
+        f"![per-range IoU]({figures.per_range})",
         "",
         "## Per class",
         "",
@@ -155,87 +164,89 @@ def render_markdown(report: dict[str, Any]) -> str:
                 [
                     f"`{n}`",
                     cls,
-                    pct(s["moving_iou"]),
-                    pct(s["moving_recall"]),
-                    pct(s["static_iou"]),
-                    pct(s["static_recall"]),
-                    str(s["moving_cells"]),
-                    str(s["static_cells"]),
+                    pct(s.moving_iou),
+                    pct(s.moving_recall),
+                    pct(s.static_iou),
+                    pct(s.static_recall),
+                    str(s.moving_cells),
+                    str(s.static_cells),
                 ]
                 for n in names
-                for cls, s in checkpoints[n]["metrics"]["per_class"].items()
+                for cls, s in checkpoints[n].metrics.per_class.items()
             ],
         ),
         "",
         "## Precision and recall",
         "",
-        f"Over thresholds on the sigmoid; the dot is the decision threshold "
-        f"{meta['conventions']['decision_threshold']:g}. AP in the legend.",
+        "Over thresholds on the sigmoid; the dot is each checkpoint's decision threshold. AP in the legend.",
         "",
-        f"![precision-recall curves]({figures['pr_curves']})",
+        f"![precision-recall curves]({figures.pr_curves})",
+        "",
+        "## Numeric precision",
+        "",
+        "The same checkpoint on the same frames at each precision (bf16: autocast to bfloat16 with channels-last "
+        "memory), decided at the same threshold; IoUs in %, and the largest difference of any probability.",
+        "",
+        _precision_table(report),
         "",
         "## Qualitative results (the paper's Figure 5)",
         "",
         "Rows: camera frame, prediction, ground truth; red moving, blue static, the white triangle is the ego. "
         "Columns: the hardest frames (lowest moving IoU) and the best, at least "
-        f"{meta['conventions']['shown_frames_min_gap']} frames apart within a drive.",
+        f"{meta.conventions['shown_frames_min_gap']} frames apart within a drive.",
         "",
     ]
     for name in names:
-        shown = checkpoints[name]["shown_frames"]
-        listed = "; ".join(
-            f"{s['kind']}: {s['drive']} #{s['frame']} (moving IoU {pct(s['moving_iou'])} %)" for s in shown
-        )
+        shown = checkpoints[name].shown_frames
+        listed = "; ".join(f"{s.kind}: {s.drive} #{s.frame} (moving IoU {pct(s.moving_iou)} %)" for s in shown)
         parts += [f"### `{name}`", "", listed or "no frame with a moving object to show", ""]
-        if name in figures["qualitative"]:
-            parts += [f"![qualitative results of {name}]({figures['qualitative'][name]})", ""]
+        if name in figures.qualitative:
+            parts += [f"![qualitative results of {name}]({figures.qualitative[name]})", ""]
     parts += ["## Speed", "", _speed_text(report), "", "## Files", "", _files_text(report), ""]
     return "\n".join(parts)
 
 
-def _comparison_table(report: dict[str, Any]) -> str:
-    batches = report["meta"]["speed"]["batch_sizes"]
-    header = [
-        "checkpoint",
-        "variant",
-        "**mIoU**",
-        "moving IoU",
-        "per-frame moving IoU",
-        "static IoU",
-        "moving P",
-        "moving R",
-        "moving AP",
-        *[f"fps model b{b}" for b in batches],
-        "fps pipeline",
-    ]
+def _comparison_table(report: Report) -> str:
+    batches = report.meta.speed["batch_sizes"]
+    header = ["checkpoint", "variant", "**mIoU**", "moving IoU", "per-frame moving IoU", "static IoU", "moving P",
+              "moving R", "moving AP", "threshold", "mIoU at 0.5", "moving IoU at 0.5",
+              *[f"fps model b{b}" for b in batches], "fps pipeline"]  # fmt: skip
     rows = [
         [
-            f"`{row['name']}`",
-            row["variant"],
-            f"**{pct(row[HEADLINE])}**",
-            pct(row["moving_iou"]),
-            pct(row["frame_mean_moving_iou"]),
-            pct(row["static_iou"]),
-            pct(row["moving_precision"]),
-            pct(row["moving_recall"]),
-            pct(row["moving_ap"]),
-            *[fps(row["fps_model"][b]) for b in batches],
-            fps(row["fps_pipeline"]),
+            f"`{row.name}`",
+            row.variant,
+            f"**{pct(row.mean_iou_moving_static)}**",
+            pct(row.moving_iou),
+            pct(row.frame_mean_moving_iou),
+            pct(row.static_iou),
+            pct(row.moving_precision),
+            pct(row.moving_recall),
+            pct(row.moving_ap),
+            f"{row.threshold:g}",
+            pct(row.mean_iou_at_half),
+            pct(row.moving_iou_at_half),
+            *[fps(row.fps_model.get(b)) for b in batches],
+            fps(row.fps_pipeline),
         ]
-        for row in report["comparison"]
+        for row in report.comparison
     ]
     rows += [
-        [
-            f"paper: {p['experiment']}",
-            f"{p['motion']}, {p['head']}",
-            str(p["miou"]),
-            *[""] * 6,
-            *[str(p["fps"]) if b == "1" else "" for b in batches],
-            "",
-        ]
-        for p in report["paper"]["table2"]
-    ]
+        [f"paper: {p['experiment']}", f"{p['motion']}, {p['head']}", str(p["miou"]), *[""] * 9,
+         *[str(p["fps"]) if b == "1" else "" for b in batches], ""]
+        for p in report.paper["table2"]
+    ]  # fmt: skip
     return table(header, rows)
+
+
+def _precision_table(report: Report) -> str:
+    rows = [
+        [f"`{name}`", score.precision, pct(score.mean_iou_moving_static), pct(score.moving_iou), pct(score.static_iou),
+         f"{score.max_probability_difference:.4f}",
+         *[fps(result.speed.model[b].fps) if i == 0 else "" for b in report.meta.speed["batch_sizes"][:1]]]
+        for name, result in report.checkpoints.items()
+        for i, score in enumerate(result.precisions)
+    ]  # fmt: skip
+    return table(["checkpoint", "precision", "mIoU", "moving IoU", "static IoU", "max |Δp|", "fps model b1"], rows)
 
 
 def _grid_text(grid: dict[str, float]) -> str:
@@ -244,34 +255,38 @@ def _grid_text(grid: dict[str, float]) -> str:
     )
 
 
-def _speed_text(report: dict[str, Any]) -> str:
-    speed = report["meta"]["speed"]
+def _speed_text(report: Report) -> str:
+    speed = report.meta.speed
     batches = speed["batch_sizes"]
     rows = []
-    for name, result in report["checkpoints"].items():
-        model, pipeline = result["speed"]["model"], result["speed"]["pipeline"]
-        stages = pipeline["ms_per_frame"]
+    for name, result in report.checkpoints.items():
+        model, pipeline = result.speed.model, result.speed.pipeline
+        stages = pipeline.ms_per_frame
+        load = result.speed.load_average_1min
         rows.append(
             [
                 f"`{name}`",
-                *[f"{model[b]['ms_per_batch']:.1f} ms ({fps(model[b]['fps'])} fps)" for b in batches],
-                fps(pipeline["fps"]),
-                f"{pipeline['frames']} of {pipeline['drive']}",
-                "–" if result["speed"]["load_average_1min"] is None else f"{result['speed']['load_average_1min']:.1f}",
+                f"{result.speed.precision}, {result.speed.runtime}",
+                *[f"{model[b].ms_per_batch:.1f} ms ({fps(model[b].fps)} fps)" for b in batches],
+                fps(pipeline.fps),
+                f"{pipeline.frames} of {pipeline.drive}",
+                "–" if load is None else f"{load:.1f}",
                 *[f"{stages[k]:.1f}" if k in stages else "–" for k in speed["stages"]],
             ]
         )
     return "\n".join(
         [
-            f"On {report['meta']['device']['name']}. Model alone: random inputs of the input size, warm (after "
+            f"On {report.meta.device['name']}. Model alone: random inputs of the input size, warm (after "
             f"{speed['warmup']} untimed runs), `torch.inference_mode`, {speed['iterations']} timed runs. Pipeline: one "
             f"frame at a time over up to {speed['pipeline_frames']} consecutive frames (after as many as "
-            f"{speed['warmup']} untimed ones), flow computed from the previous frame with the flow cache's backend and "
-            f"parameters; {speed['pipeline_definition']}",
+            f"{speed['warmup']} untimed ones), through the steps of `bevmod_model.Predictor` that `bevmod predict` "
+            f"runs, flow computed from the previous frame with the flow cache's backend and parameters; "
+            f"{speed['pipeline_definition']}",
             "",
             table(
                 [
                     "checkpoint",
+                    "precision, runtime",
                     *[f"model, batch {b}" for b in batches],
                     "pipeline fps",
                     "frames timed",
@@ -284,17 +299,17 @@ def _speed_text(report: dict[str, Any]) -> str:
     )
 
 
-def _files_text(report: dict[str, Any]) -> str:
-    files = report["files"]
+def _files_text(report: Report) -> str:
+    files = report.files
     return "\n".join(
         [
-            f"- `{files['report_json']}`: every number above and more (PR curves point by point, cell counts), with "
+            f"- `{files.report_json}`: every number above and more (PR curves point by point, cell counts), with "
             "a `meta` block: checkpoints, labels and flow identities, grid, metric conventions, device, versions.",
-            f"- `{files['predictions']}`: each checkpoint's predictions on the labels' timestamps (Foxglove protobuf "
+            f"- `{files.predictions}`: each checkpoint's predictions on the labels' timestamps (Foxglove protobuf "
             "schemas). Open it together with the labels MCAP in Foxglove (open both files at once) and add a 3D panel "
             "with `/bev/labels` and `/bev/predictions/<checkpoint>` (Grid, colour by `moving`), or Image panels with "
             "`/camera/image_02`, `/bev/labels/image` and `/bev/predictions/<checkpoint>/image`.",
-            f"- `{report['figures']['per_range']}`, `{report['figures']['pr_curves']}` and the qualitative grids under "
+            f"- `{report.figures.per_range}`, `{report.figures.pr_curves}` and the qualitative grids under "
             "`figures/`: PNG.",
         ]
     )

@@ -1,4 +1,4 @@
-"""Speed: the network alone, and the whole causal pipeline of one frame, in frames per second.
+"""Speed: the network alone, and the whole causal pipeline of one frame through `Predictor`, in frames per second.
 
 Times are wall-clock (``time.perf_counter``), after warm-up runs, under
 ``torch.inference_mode``, with the device synchronised before each reading on
@@ -17,7 +17,9 @@ from typing import Any
 
 import torch
 
-from bevmod_model import BEVModNet
+from bevmod_core.labels import LabelsReader
+from bevmod_eval.schema import ModelSpeed, PipelineSpeed
+from bevmod_model import Predictor
 
 
 def device_info(device: torch.device) -> dict[str, Any]:
@@ -59,33 +61,63 @@ def time_calls(call: Callable[[], Any], device: torch.device, warmup: int, itera
 
 
 def model_speed(
-    model: BEVModNet, P: torch.Tensor, batch_sizes: tuple[int, ...], warmup: int, iterations: int
-) -> dict[str, dict[str, float]]:
-    """fps and ms per batch of the network on random inputs of its input size, per batch size.
+    predictor: Predictor, P: torch.Tensor, batch_sizes: tuple[int, ...], warmup: int, iterations: int
+) -> dict[str, ModelSpeed]:
+    """The network alone (`Predictor.network`: the predictor's device, precision and memory format), per batch size.
 
-    ``P`` (3, 4), on the model's device, projects into the input size (the view transforms "ipm" and "lift"
-    use it; its values do not change the work done).
+    Random inputs of the input size; ``P`` (3, 4) projects into the input size (the view transforms "ipm" and
+    "lift" use it; its values do not change the work done).
     """
-    config = model.config
+    config = predictor.config
     width, height = config.input_size
-    device = P.device
-    model.eval()
     results = {}
     for batch in batch_sizes:
-        rgb = torch.randn(batch, 3, height, width, device=device)
-        motion = None
+        inputs = {"rgb": torch.randn(batch, 3, height, width), "P": P.float().expand(batch, 3, 4)}
         if config.motion_channels:
-            motion = torch.randn(batch, config.motion_channels, height, width, device=device)
-        P_batch = P.float().expand(batch, 3, 4)
-
-        seconds = time_calls(functools.partial(_infer, model, rgb, motion, P_batch), device, warmup, iterations)
-        results[str(batch)] = {"ms_per_batch": 1000 * seconds, "fps": batch / seconds}
+            inputs["motion"] = torch.randn(batch, config.motion_channels, height, width)
+        seconds = time_calls(functools.partial(predictor.network, inputs), predictor.device, warmup, iterations)
+        results[str(batch)] = ModelSpeed(ms_per_batch=1000 * seconds, fps=batch / seconds)
     return results
 
 
-@torch.inference_mode()
-def _infer(model: BEVModNet, rgb: torch.Tensor, motion: torch.Tensor | None, P: torch.Tensor) -> torch.Tensor:
-    return model(rgb, motion, P)
+# What the pipeline fps counts: flow from the previous frame, the input tensors, the network (with its sigmoid),
+# the IPM projection of a front-view head, the decision on the host. Reading (decoding) a frame is reported apart:
+# a camera delivers decoded frames.
+PIPELINE_STAGES = ("flow", "inputs", "network", "ipm", "output")
+
+
+def pipeline_speed(
+    predictor: Predictor, labels: LabelsReader, drive: str, frames: list[int], warmup: int
+) -> PipelineSpeed:
+    """``frames`` of ``drive`` one at a time, each with its predecessor, through the predictor's own steps.
+
+    The steps are those `Predictor.__call__` chains (what `bevmod predict` runs), timed one by one.
+    """
+    P = labels.camera(drive).P
+    timer = StageTimer(predictor.device)
+    with timer("read"):
+        previous = labels.image(drive, frames[0])
+    warmup = min(warmup, len(frames) - 2)  # at least one timed frame
+    for count, frame in enumerate(frames[1:]):
+        if count == warmup:
+            timer.reset()
+        with timer("read"):
+            image = labels.image(drive, frame)
+        field = None
+        if predictor.config.motion == "flow":
+            with timer("flow"):
+                field = predictor.flow_field(previous, image)
+        with timer("inputs"):
+            batch = {key: value[None] for key, value in predictor.inputs(image, P, previous, field).items()}
+        with timer("network"):
+            prob = predictor.network(batch)
+        with timer("ipm"):
+            bev = predictor.to_bev(prob, batch["P"])
+        with timer("output"):
+            (bev[0] >= predictor.threshold).cpu().numpy()
+        timer.frames += 1
+        previous = image
+    return timer.summary(PIPELINE_STAGES, drive)
 
 
 class StageTimer:
@@ -115,9 +147,9 @@ class StageTimer:
         self.seconds.clear()
         self.frames = 0
 
-    def summary(self, counted: tuple[str, ...]) -> dict[str, Any]:
+    def summary(self, counted: tuple[str, ...], drive: str) -> PipelineSpeed:
         """ms per frame of every stage, and fps of the ``counted`` stages together."""
         frames = max(self.frames, 1)
         per_frame = {stage: 1000 * s / frames for stage, s in self.seconds.items()}
         total_ms = sum(per_frame.get(stage, 0.0) for stage in counted)
-        return {"ms_per_frame": per_frame, "fps": 1000 / total_ms if total_ms > 0 else None, "frames": self.frames}
+        return PipelineSpeed(per_frame, 1000 / total_ms if total_ms > 0 else None, self.frames, drive)

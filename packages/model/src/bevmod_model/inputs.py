@@ -18,6 +18,9 @@ import torch
 import torch.nn.functional as F  # noqa: N812 (PyTorch's own convention)
 from torch import Tensor
 
+from bevmod_core.kitti.calib import scale_projection
+from bevmod_model.config import ModelConfig
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -48,3 +51,35 @@ def flow_tensor(flow: np.ndarray, size: tuple[int, int]) -> Tensor:
     normalised = torch.from_numpy(np.ascontiguousarray(flow, dtype=np.float32)).permute(2, 0, 1)
     normalised = normalised / torch.tensor([w, h], dtype=torch.float32).view(2, 1, 1)
     return resize(normalised, size)
+
+
+def network_inputs(
+    config: ModelConfig,
+    image: np.ndarray,
+    P: np.ndarray,
+    previous: np.ndarray | None = None,
+    flow: np.ndarray | None = None,
+) -> dict[str, Tensor]:
+    """One frame as the network of ``config`` takes it (no batch axis): ``rgb``, ``motion`` and ``P`` at the input size.
+
+    ``image`` (and ``previous`` for motion "rgb_prev") RGB uint8 (H, W, 3);
+    ``flow`` (h, w, 2) from the previous frame to this one, at any scale, for
+    motion "flow"; ``P`` (3, 4) projects into ``image``. ``motion`` is left out
+    for motion "none". Training (before its augmentation), evaluation and
+    prediction all make their inputs here.
+    """
+    height, width = image.shape[:2]
+    size = config.input_size
+    item = {
+        "rgb": rgb_tensor(image, size),
+        "P": torch.from_numpy(scale_projection(P, (width, height), size).astype(np.float32)),
+    }
+    if config.motion == "flow":
+        if flow is None:
+            raise ValueError("motion 'flow' needs the flow field from the previous frame")
+        item["motion"] = flow_tensor(flow, size)
+    elif config.motion == "rgb_prev":
+        if previous is None:
+            raise ValueError("motion 'rgb_prev' needs the previous frame")
+        item["motion"] = rgb_tensor(previous, size)
+    return item

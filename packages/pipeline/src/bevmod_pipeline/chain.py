@@ -20,7 +20,7 @@ from bevmod_core.atomic import atomic_path
 from bevmod_core.errors import ConfigError, StaleArtifactError
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.progress import NullProgress, Progress
-from bevmod_eval import EvalConfig, evaluate
+from bevmod_eval import EvalConfig, Report, evaluate
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import LabelConfig, label_kitti
 from bevmod_synth import GROUND_TRUTH, SynthConfig, generate
@@ -86,7 +86,7 @@ class ChainResult:
     labels: Path
     flow: Path
     runs: dict[str, Path]  # variant -> run folder
-    report: dict[str, Any]
+    report: Report
     steps: list[str] = field(default_factory=list)  # one line per step: what it did
 
 
@@ -113,12 +113,12 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
         # Vehicles only, as the paper trains: then the front-view maps (the IPM baseline's targets) hold the same
         # classes as the BEV targets, and every variant learns and is scored on the same objects.
         vehicles = LabelConfig(classes=VEHICLE_CLASSES)
-        summary = label_kitti(kitti, labels, vehicles, workers=config.workers, progress=progress)
+        summary = label_kitti(kitti, labels, vehicles, workers=max(1, config.workers), progress=progress)
         steps.append(f"label: {summary.frames} frames of {len(summary.drives)} drives to {labels}")
     progress.advance("chain")
 
     flow_config = FlowConfig() if config.flow_backend is None else FlowConfig(backend=config.flow_backend)
-    cached = flow_cache(labels, flow, flow_config, workers=config.workers, progress=progress)
+    cached = flow_cache(labels, flow, flow_config, workers=max(1, config.workers), progress=progress)
     steps.append(f"flow: {cached.computed} fields computed, {cached.reused} kept ({cached.backend}) in {flow}")
     progress.advance("chain")
 
@@ -133,7 +133,7 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     eval_config = EvalConfig(device=config.device, speed_iterations=config.speed_iterations)
     report = evaluate([runs[v] / "best.pt" for v in config.variants], labels, flow, out_dir / "report", eval_config,
                       progress)  # fmt: skip
-    steps.append(f"eval: {report['meta']['frames']['evaluated']} held-out frames, report in {out_dir / 'report'}")
+    steps.append(f"eval: {report.meta.frames.evaluated} held-out frames, report in {out_dir / 'report'}")
     progress.advance("chain")
     _write_index(out_dir, config, runs)
     return ChainResult(out_dir, labels, flow, runs, report, steps)

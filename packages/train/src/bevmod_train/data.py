@@ -12,7 +12,6 @@ from __future__ import annotations
 import fnmatch
 import json
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,48 +20,22 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
+from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.flowcache import FlowCacheReader
-from bevmod_core.kitti import OBJECT_TYPES, VEHICLE_CLASSES
+from bevmod_core.grid import GridResampler
+from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.kitti.calib import scale_projection
-from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, BevLabels, CameraInfo, LabelsReader
-from bevmod_model.inputs import flow_tensor, rgb_tensor
+from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader
+from bevmod_core.samples import Sample
+from bevmod_model.inputs import network_inputs
 from bevmod_train.config import TrainConfig
 from bevmod_train.transforms import (
-    GridResampler,
     flip_about_principal_point,
     flip_flow,
     flipped_projection,
     jitter,
     photometric_factors,
 )
-
-
-@dataclass(frozen=True)
-class Sample:
-    drive: str
-    frame: int
-
-
-def check_pair(labels: LabelsReader, flow: FlowCacheReader) -> None:
-    """Refuse a flow cache that was not computed from these labels."""
-    if flow.labels_artifact_id != labels.artifact_id:
-        raise StaleArtifactError(
-            f"flow cache was computed from labels {flow.labels_artifact_id}, not from {labels.path} "
-            f"(artifact {labels.artifact_id})",
-            flow.path,
-            hint=f"recompute it with `bevmod flow {labels.path} --out FILE`",
-        )
-
-
-def usable_samples(labels: LabelsReader, flow: FlowCacheReader) -> list[Sample]:
-    """Frames with an image, a predecessor with an image, and cached flow; in the labels' order."""
-    has_image = {(k.drive, k.frame): k.has_image for k in labels.frames}
-    return [
-        Sample(k.drive, k.frame)
-        for k in labels.frames
-        if k.has_image and has_image.get((k.drive, k.frame - 1), False) and flow.has(k.drive, k.frame)
-    ]
 
 
 def split_drives(drives: list[str], config: TrainConfig) -> tuple[list[str], list[str]]:
@@ -105,17 +78,9 @@ def _matching(drives: list[str], patterns: list[str], side: str) -> list[str]:
     return [d for d in drives if any(fnmatch.fnmatchcase(d, p) for p in patterns)]
 
 
-def class_ids(config: TrainConfig) -> np.ndarray | None:
-    """BEV class-layer values of the chosen classes; None for all labelled classes."""
-    if config.classes == "all":
-        return None
-    return np.array([1 + OBJECT_TYPES.index(name) for name in VEHICLE_CLASSES], dtype=np.uint8)
-
-
-def chosen_layers(bev: BevLabels, ids: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """The moving and static cells of the classes ``ids`` (all for None), on the labels' grid."""
-    chosen = np.ones_like(bev.moving) if ids is None else np.isin(bev.class_id, ids)
-    return bev.moving & chosen, bev.static & chosen
+def target_classes(config: TrainConfig) -> tuple[str, ...] | None:
+    """The class names whose cells are targets; None for every labelled class."""
+    return None if config.classes == "all" else tuple(VEHICLE_CLASSES)
 
 
 def check_front_view_classes(labels: LabelsReader, config: TrainConfig) -> None:
@@ -146,7 +111,7 @@ class FrameDataset(Dataset):
         self.samples, self.config, self.augment = samples, config, augment
         self.cameras: dict[str, CameraInfo] = {d: labels.camera(d) for d in {s.drive for s in samples}}
         self.field_sizes = {d: flow.field_size(d) for d in self.cameras}
-        self.class_ids = class_ids(config)
+        self.classes = target_classes(config)
         self.resample = GridResampler(labels.grid, config.model.grid) if config.model.head == "bev" else None
         self._readers: tuple[int, LabelsReader, FlowCacheReader] | None = None
 
@@ -168,7 +133,7 @@ class FrameDataset(Dataset):
         if self.resample is None:
             front = labels.front_view(sample.drive, sample.frame)
             return np.stack([front == FRONT_VIEW_MOVING, front == FRONT_VIEW_STATIC])
-        moving, static = chosen_layers(labels.bev(sample.drive, sample.frame), self.class_ids)
+        moving, static = labels.bev(sample.drive, sample.frame).of_classes(self.classes)
         return np.stack([self.resample(moving), self.resample(static)])
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
@@ -195,16 +160,8 @@ class FrameDataset(Dataset):
             else:
                 target = target[:, :, ::-1]  # the grid is symmetric about x = 0
             P = flipped_projection(P)
-        size = model.input_size
-        item = {
-            "rgb": rgb_tensor(image, size),
-            "P": torch.from_numpy(scale_projection(P, (camera.width, camera.height), size).astype(np.float32)),
-            "target": torch.from_numpy(self._at_output_size(target)),
-        }
-        if field is not None:
-            item["motion"] = flow_tensor(field, size)
-        elif previous is not None:
-            item["motion"] = rgb_tensor(previous, size)
+        item = network_inputs(model, image, P, previous, field)
+        item["target"] = torch.from_numpy(self._at_output_size(target))
         if rng is not None and self.config.jitter > 0:  # at the input size: cheaper than on the full frame
             factors = photometric_factors(rng, self.config.jitter)
             item["rgb"] = jitter(item["rgb"], factors)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -15,7 +16,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 
 from bevmod_core.progress import Progress
-from bevmod_model import BEVModNet, save_checkpoint
+from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
 from bevmod_train.loss import WeightedBCE
@@ -43,11 +44,12 @@ class Parts:
     processes: Processes
     amp_dtype: torch.dtype | None
     run_dir: Path
-    checkpoint_extra: dict[str, Any]
+    record: TrainingRecord  # what every checkpoint of the run says about it; epoch, metrics, threshold added per epoch
     log: Callable[[str], None]
     progress: Progress
     history: list[dict[str, Any]] = field(default_factory=list)
-    best: dict[str, Any] = field(default_factory=lambda: {"epoch": None, "val_moving_iou": -1.0})
+    # The epoch whose checkpoint is best.pt: the highest validation moving IoU at its chosen threshold.
+    best: dict[str, Any] = field(default_factory=lambda: {"epoch": None, "val_moving_iou_at_threshold": None})
 
 
 def fit(p: Parts, start_epoch: int) -> str:
@@ -84,6 +86,7 @@ def fit(p: Parts, start_epoch: int) -> str:
         if not math.isfinite(val.loss()):
             return stop(p, f"non-finite validation loss after epoch {epoch + 1}")
         moving_iou, static_iou = val.iou()
+        threshold, moving_iou_at_threshold = val.score_histogram(0).best_threshold()
         p.history.append(
             {
                 "epoch": epoch + 1,
@@ -91,6 +94,8 @@ def fit(p: Parts, start_epoch: int) -> str:
                 "val_loss": val.loss(),
                 "val_moving_iou": moving_iou,
                 "val_static_iou": static_iou,
+                "val_threshold": threshold,
+                "val_moving_iou_at_threshold": moving_iou_at_threshold,
                 "lr": p.scheduler.get_last_lr()[0],
                 "samples_per_s": samples_per_s,
                 "seconds": time.perf_counter() - started,
@@ -98,11 +103,18 @@ def fit(p: Parts, start_epoch: int) -> str:
         )
         p.log(
             f"epoch {epoch + 1}/{p.config.epochs}: train loss {loss_sum / steps:.4f}, val loss {val.loss():.4f}, "
-            f"val moving IoU {moving_iou:.3f}, static IoU {static_iou:.3f}, {samples_per_s:.1f} samples/s"
+            f"val moving IoU {_text(moving_iou)} ({_text(moving_iou_at_threshold)} at threshold {threshold:.2f}), "
+            f"static IoU {_text(static_iou)}, {samples_per_s:.1f} samples/s"
         )
-        if p.processes.is_main:
-            save_epoch(p, epoch + 1, improved=moving_iou > p.best["val_moving_iou"])
+        best = p.best["val_moving_iou_at_threshold"]
+        improved = moving_iou_at_threshold is not None and (best is None or moving_iou_at_threshold > best)
+        if p.processes.is_main:  # the first epoch always writes best.pt, so that a finished run has one
+            save_epoch(p, epoch + 1, improved=improved or p.best["epoch"] is None)
     return "completed"
+
+
+def _text(iou: float | None) -> str:
+    return "undefined" if iou is None else f"{iou:.3f}"
 
 
 def autocast(device: torch.device, dtype: torch.dtype | None) -> contextlib.AbstractContextManager:
@@ -131,11 +143,19 @@ def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
     """last.pt, best.pt when validation moving IoU improved, then the resumable state.pt and the metrics."""
     metrics = p.history[-1]
     if improved:
-        p.best = {"epoch": epochs_done, "val_moving_iou": metrics["val_moving_iou"]}
-    extra = {**p.checkpoint_extra, "epoch": epochs_done, "metrics": metrics, "best": p.best}
-    save_checkpoint(p.run_dir / "last.pt", p.net, p.config.model, extra)
+        p.best = {"epoch": epochs_done, "val_moving_iou_at_threshold": metrics["val_moving_iou_at_threshold"]}
+    record = dataclasses.replace(
+        p.record,
+        epoch=epochs_done,
+        metrics=metrics,
+        best=p.best,
+        threshold=metrics["val_threshold"],
+        threshold_chosen_on=f"the validation drives ({', '.join(p.record.val_drives)}): the highest moving IoU "
+        "over thresholds 0.01 .. 0.99 at this epoch",
+    )
+    save_checkpoint(p.run_dir / "last.pt", p.net, p.config.model, record)
     if improved:
-        save_checkpoint(p.run_dir / "best.pt", p.net, p.config.model, extra)
+        save_checkpoint(p.run_dir / "best.pt", p.net, p.config.model, record)
     save_state(
         p.run_dir / "state.pt",
         {

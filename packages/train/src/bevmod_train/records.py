@@ -20,6 +20,8 @@ METRIC_COLUMNS = (
     "val_loss",
     "val_moving_iou",
     "val_static_iou",
+    "val_threshold",
+    "val_moving_iou_at_threshold",
     "lr",
     "samples_per_s",
     "seconds",

@@ -31,17 +31,11 @@ from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import LabelsReader
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, sha256_file
-from bevmod_model import OUTPUT_CHANNELS, BEVModNet, build_model, load_imagenet
+from bevmod_core.samples import check_pair, usable_samples
+from bevmod_model import OUTPUT_CHANNELS, ArtifactRef, BEVModNet, TrainingRecord, build_model, load_imagenet
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
-from bevmod_train.data import (
-    FrameDataset,
-    check_front_view_classes,
-    check_pair,
-    positive_fractions,
-    split_drives,
-    usable_samples,
-)
+from bevmod_train.data import FrameDataset, check_front_view_classes, positive_fractions, split_drives, target_classes
 from bevmod_train.loop import Parts, fit
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
@@ -112,14 +106,19 @@ def _train(
         "provenance": provenance,
     }
     log = RunLog(run_dir / "log.txt", progress.log) if processes.is_main else (lambda message: None)
-    extra = {
-        "train_config": config.to_dict(),
-        "inputs": inputs,
-        "split": split,
-        "loss_weights": weights.to_dict(),
-        "provenance": provenance,
-    }
-    parts = _parts(config, processes, train_set, val_set, weights, run_dir, extra, log, progress, resume)
+    record = TrainingRecord(
+        variant=config.variant,
+        preset=config.preset,
+        classes=target_classes(config),
+        labels=ArtifactRef(str(labels.path), labels.artifact_id),
+        flow=ArtifactRef(str(flow.path), flow.artifact_id),
+        flow_settings=dict(flow.config),
+        train_drives=tuple(split["train"]),
+        val_drives=tuple(split["val"]),
+        train_config=config.to_dict(),
+        provenance=provenance,
+    )
+    parts = _parts(config, processes, train_set, val_set, weights, run_dir, record, log, progress, resume)
 
     start_epoch = 0
     if resume:
@@ -188,7 +187,7 @@ def _parts(
     val_set: FrameDataset,
     weights: ChannelWeights,
     run_dir: Path,
-    checkpoint_extra: dict[str, Any],
+    record: TrainingRecord,
     log: Callable[[str], None],
     progress: Progress,
     resume: bool,
@@ -226,7 +225,7 @@ def _parts(
         processes=processes,
         amp_dtype=amp_dtype,
         run_dir=run_dir,
-        checkpoint_extra=checkpoint_extra,
+        record=record,
         log=log,
         progress=progress if processes.is_main else NullProgress(),
     )

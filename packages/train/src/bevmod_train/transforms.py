@@ -17,10 +17,8 @@ Photometric jitter changes brightness, contrast and saturation of the
 network's input (at the input size), the same factors for the frame and its
 predecessor, and never the geometry.
 
-BEV targets come from the labels' grid. When the model's grid differs it must
-be a coarsening of the labels' grid: cells an integer multiple of the label
-cells, edges on label-cell edges, inside the labels' extent (`GridResampler`);
-a coarse cell is positive where at least half of its label cells are.
+BEV targets come from the labels' grid, moved onto the model's by
+`bevmod_core.grid.GridResampler` (a coarsening, by majority of area).
 """
 
 from __future__ import annotations
@@ -29,43 +27,7 @@ import cv2
 import numpy as np
 import torch
 
-from bevmod_core.errors import ConfigError
-from bevmod_core.grid import BEVGrid
 from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD
-
-
-class GridResampler:
-    """Maps boolean layers on ``source`` (the labels' grid) onto ``target`` (the model's) by majority of area."""
-
-    def __init__(self, source: BEVGrid, target: BEVGrid):
-        self.source, self.target = source, target
-        factor = target.cell / source.cell
-        col0 = (target.x_min - source.x_min) / source.cell
-        row0 = (source.z_max - target.z_max) / source.cell
-        whole = all(abs(v - round(v)) < 1e-6 for v in (factor, col0, row0))
-        self.factor, self.col0, self.row0 = round(factor), round(col0), round(row0)
-        inside = (
-            whole
-            and self.factor >= 1
-            and self.col0 >= 0
-            and self.row0 >= 0
-            and self.col0 + target.cols * self.factor <= source.cols
-            and self.row0 + target.rows * self.factor <= source.rows
-        )
-        if not inside:
-            raise ConfigError(
-                f"the model's BEV grid {target} is not a coarsening of the labels' grid {source}",
-                hint="use cells that are a whole multiple of the label cell, edges on label-cell edges, inside the "
-                "labels' extent; or label with the model's grid",
-            )
-
-    def __call__(self, layer: np.ndarray) -> np.ndarray:
-        """bool (source rows, cols) -> bool (target rows, cols)."""
-        if self.source == self.target:
-            return layer
-        f, rows, cols = self.factor, self.target.rows, self.target.cols
-        window = layer[self.row0 : self.row0 + rows * f, self.col0 : self.col0 + cols * f]
-        return window.reshape(rows, f, cols, f).mean(axis=(1, 3)) >= 0.5
 
 
 def flip_about_principal_point(array: np.ndarray, cx: float, nearest: bool = False) -> np.ndarray:

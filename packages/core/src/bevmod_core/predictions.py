@@ -32,11 +32,11 @@ from mcap.writer import CompressionType, Writer
 from bevmod_core.foxglove import T_camera_grid, compressed_image, protobuf_schema, uint8_grid
 from bevmod_core.grid import BEVGrid
 from bevmod_core.labels import CHANNEL_DRIVE_KEY, FRAME_CAMERA
-from bevmod_eval.render import MOVING, STATIC, bev_image, encode_png
+from bevmod_core.render import MOVING, STATIC, bev_image, encode_png
 
 METADATA_NAME = "bevmod.predictions"
 TOPIC_LABELS_IMAGE = "/bev/labels/image"
-LIBRARY = "bevmod-eval"
+LIBRARY = "bevmod-core"
 
 
 def bev_topic(name: str) -> str:
