@@ -31,15 +31,23 @@ def project_points(points_velo: np.ndarray, T_cam2_velo: np.ndarray, P: np.ndarr
 
 
 def _to_camera(points_velo: np.ndarray, T_cam2_velo: np.ndarray) -> np.ndarray:
-    # contiguous float64 (N, 3): a strided slice of the (N, 4) scan makes the product 30x slower
-    xyz = np.ascontiguousarray(np.asarray(points_velo)[:, :3], dtype=np.float64)
-    return xyz @ T_cam2_velo[:3, :3].T + T_cam2_velo[:3, 3]
+    return _affine(np.asarray(points_velo)[:, :3], T_cam2_velo[:3, :3], T_cam2_velo[:3, 3])
 
 
 def _pixels(p_cam: np.ndarray, P: np.ndarray) -> np.ndarray:
-    uvw = p_cam @ P[:, :3].T + P[:, 3]
+    uvw = _affine(p_cam, P[:, :3], P[:, 3])
     with np.errstate(divide="ignore", invalid="ignore"):
         return uvw[:, :2] / uvw[:, 2:3]
+
+
+def _affine(points: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``points @ A.T + b`` in float64, column by column: a BLAS product of a (N, 3) array spawns threads that
+    crawl on a loaded machine (55 ms against 4.6 ms here for a scan of 124,000 points at a load average of 5)."""
+    columns = [points[:, k].astype(np.float64) for k in range(3)]
+    out = np.empty((len(points), 3))
+    for row in range(3):
+        out[:, row] = columns[0] * A[row, 0] + columns[1] * A[row, 1] + columns[2] * A[row, 2] + b[row]
+    return out
 
 
 def sparse_depth(
