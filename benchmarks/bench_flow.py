@@ -1,14 +1,15 @@
 """Speed of `bevmod flow` against the bare OpenCV call at the same number of processes, of shards and their
 merge, of verified cache reads, and of the cache's compression (size against read speed).
 
-    python benchmarks/bench_flow.py                      # 4 synthetic drives x 31 frames at 1242x375
+    python benchmarks/bench_flow.py                      # 4 synthetic drives x 61 frames at 1242x375
     python benchmarks/bench_flow.py --labels labels.mcap # your own labels MCAP
 
 The bare call is `cv2.DISOpticalFlow.calc` on grey frames decoded beforehand,
 one OpenCV thread per process, the pairs split over N processes that start
-together; the stage with N workers is `flow_cache(..., workers=N)` from call
-to return (reading the labels, decoding, flow, parts, merge; for N > 1 also
-starting the worker processes, reported on its own). Bare and stage are run
+together; the stage with N workers is `flow_cache(..., workers=N)`, timed
+from the first part written to the last (the rate while the workers run:
+decoding, flow, float16, parts), and from call to return (adding the fixed
+costs: opening the labels, starting worker processes, the merge). Bare and stage are run
 in turns, ``--rounds`` times, and the median of each is compared, so that
 other load on a shared machine blurs both alike; the load average is printed
 beside every figure.
@@ -21,6 +22,7 @@ import multiprocessing
 import os
 import platform
 import random
+import resource
 import statistics
 import tempfile
 import time
@@ -99,14 +101,14 @@ def _bare_process(labels: Path, config: FlowConfig, pairs: list[tuple[str, int]]
             for drive, frame in pairs
         ]
     start.wait()
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.process_time()
     for a, b in grey:
         dis.calc(a, b, None)
-    times.put((began, time.perf_counter()))
+    times.put((began, time.perf_counter(), time.process_time() - cpu))
 
 
-def bare(labels: Path, config: FlowConfig, processes: int) -> float:
-    """Wall seconds of the bare DIS calls over every pair, split over ``processes`` that start together."""
+def bare(labels: Path, config: FlowConfig, processes: int) -> tuple[float, float]:
+    """Wall and CPU seconds of the bare DIS calls over every pair, split over ``processes`` that start together."""
     pairs = _pairs(labels)
     context = multiprocessing.get_context("spawn")
     start, times = context.Barrier(processes), context.Queue()
@@ -117,15 +119,46 @@ def bare(labels: Path, config: FlowConfig, processes: int) -> float:
     spans = [times.get() for _ in children]
     for child in children:
         child.join()
-    return max(end for _, end in spans) - min(began for began, _ in spans)
+    return max(end for _, end, _ in spans) - min(began for began, _, _ in spans), sum(cpu for _, _, cpu in spans)
 
 
-def stage(labels: Path, out: Path, config: FlowConfig, workers: int, **options: Any) -> float:
+class Timeline:
+    """A progress that notes when each part is written and when the merge starts and ends."""
+
+    def __init__(self) -> None:
+        self.marks: list[tuple[float, str, int]] = []
+
+    def start(self, key: str, description: str, total: int) -> None:
+        self.marks.append((time.perf_counter(), f"start {key}", 0))
+
+    def advance(self, key: str, steps: int = 1) -> None:
+        self.marks.append((time.perf_counter(), key, steps))
+
+    def log(self, message: str) -> None:
+        pass
+
+    def steady(self, workers: int) -> tuple[float, int]:
+        """(seconds, frames) from the end of the first wave of parts (one per worker) to the last part: the rate
+        once the workers run, without starting them or merging."""
+        parts = [(t, n) for t, key, n in self.marks if key == "flow" and n]
+        if len(parts) <= workers:
+            raise SystemExit(f"too few parts ({len(parts)}) to time {workers} workers: give more --frames or --drives")
+        return parts[-1][0] - parts[workers - 1][0], sum(n for _, n in parts[workers:])
+
+
+def stage(labels: Path, out: Path, config: FlowConfig, workers: int, **options: Any) -> tuple[float, Timeline, float]:
+    """Wall seconds of one stage run from call to return, its timeline, and its CPU seconds (with its workers')."""
     if not options.get("merge_only"):
         out.unlink(missing_ok=True)
-    began = time.perf_counter()
-    flow_cache(labels, out, config, workers=workers, **options)
-    return time.perf_counter() - began
+    timeline = Timeline()
+    began, cpu, children = time.perf_counter(), time.process_time(), _children_cpu()
+    flow_cache(labels, out, config, workers=workers, progress=timeline, **options)
+    return time.perf_counter() - began, timeline, time.process_time() - cpu + _children_cpu() - children
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def pool_start(labels: Path, config: FlowConfig, workers: int) -> float:
@@ -189,7 +222,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--labels", type=Path, help="a labels MCAP (default: synthetic drives made here)")
     parser.add_argument("--drives", type=int, default=4)
-    parser.add_argument("--frames", type=int, default=31, help="frames per synthetic drive")
+    parser.add_argument("--frames", type=int, default=61, help="frames per synthetic drive")
     parser.add_argument("--preset", default=None, help="DIS preset (default: the default preset)")
     parser.add_argument("--rounds", type=int, default=3, help="turns of bare and stage runs; medians are compared")
     parser.add_argument("--no-compression", action="store_true", help="skip the compression table")
@@ -210,28 +243,43 @@ def main() -> None:
         times: dict[tuple[str, int], list[float]] = {}
         for round_ in range(args.rounds):
             for n in counts:
-                times.setdefault(("bare", n), []).append(bare(labels, config, n))
-                times.setdefault(("stage", n), []).append(stage(labels, folder / "flow.h5", config, n))
+                wall, cpu = bare(labels, config, n)
+                times.setdefault(("bare", n), []).append(wall)
+                times.setdefault(("bare cpu", n), []).append(cpu)
+                wall, timeline, cpu = stage(labels, folder / "flow.h5", config, n)
+                seconds, frames = timeline.steady(n)
+                times.setdefault(("stage", n), []).append(wall)
+                times.setdefault(("stage cpu", n), []).append(cpu)
+                times.setdefault(("steady", n), []).append(seconds / frames * pairs)  # as if for every pair
             print(f"round {round_ + 1} of {args.rounds} done, {load()}")
         print(
-            "\n| processes | bare DIS frames/s | bevmod flow frames/s | stage / bare (time) | load |\n|---|---|---|---|---|"
+            "\n| processes | bare DIS frames/s | bevmod flow frames/s, steady (first part to last) | stage / bare |"
+            " bevmod flow frames/s, call to return | stage / bare | CPU ms per frame, bare / stage | load |"
+            "\n|---|---|---|---|---|---|---|---|"
         )
         for n in counts:
             b, s = statistics.median(times[("bare", n)]), statistics.median(times[("stage", n)])
-            print(f"| {n} | {pairs / b:.2f} | {pairs / s:.2f} | {s / b:.3f}x | {load()} |")
+            steady = statistics.median(times[("steady", n)])
+            cpu_bare, cpu_stage = (1000 * statistics.median(times[(k, n)]) / pairs for k in ("bare cpu", "stage cpu"))
+            print(
+                f"| {n} | {pairs / b:.2f} | {pairs / steady:.2f} | {steady / b:.3f}x | {pairs / s:.2f} | {s / b:.3f}x"
+                f" | {cpu_bare:.1f} / {cpu_stage:.1f} ({cpu_stage / cpu_bare:.2f}x) | {load()} |"
+            )
         for n in counts[1:]:
             print(
-                f"starting {n} worker processes (part of the stage's time above): {pool_start(labels, config, n):.2f} s"
+                f"starting {n} worker processes (part of the call-to-return time): {pool_start(labels, config, n):.2f} s"
             )
 
-        # Shards: every shard of one machine's count, side by side in turn here, then the merge on its own.
+        # Shards: two shards one after the other here (side by side on two machines), then the merge on its own.
         out = folder / "sharded.h5"
         n = counts[-1]
-        shard_s = sum(stage(labels, out, config, n, shard=Shard(k, 2)) for k in (1, 2))
-        merge_s = stage(labels, out, config, n, merge_only=True)
+        shard_s = sum(stage(labels, out, config, n, shard=Shard(k, 2))[0] for k in (1, 2))
+        merge_s, timeline, _ = stage(labels, out, config, n, merge_only=True)
+        merging = [t for t, key, _ in timeline.marks if key in ("start merge", "merge")]
         print(
-            f"\nshards 1/2 and 2/2 one after the other, {n} workers each: {pairs / shard_s:.2f} frames/s; "
-            f"the merge: {1000 * merge_s / pairs:.1f} ms per frame (verifying the parts' SHA-256, copying), {load()}"
+            f"\nshards 1/2 and 2/2 one after the other, {n} workers each: {pairs / shard_s:.2f} frames/s; the merge run:"
+            f" {1000 * merge_s / pairs:.1f} ms per frame, of which {1000 * (merging[-1] - merging[0]) / pairs:.1f} copying"
+            f" (the rest: opening the labels, verifying the parts' SHA-256), {load()}"
         )
 
         cache = folder / "flow.h5"
