@@ -1,28 +1,35 @@
 """Speed of `bevmod synth`: whole runs with 1 process and with every usable CPU, with and without Velodyne scans.
 
     python benchmarks/bench_synth.py                                  # 4 drives x 10 frames at 621x188
+    python benchmarks/bench_synth.py --repeat 3                       # the same, 1 and all processes in turn, 3 times
     python benchmarks/bench_synth.py --drives 40 --frames 40 --processes all --settings velodyne
 
 Each run writes its drives with `bevmod_synth.generate` into a fresh folder,
 so a figure includes the scene, the PNG encoding, the tracklets, the OXTS and
 the start of the worker processes. The rows of one setting run side by side in
-one invocation, so their ratio is the speed-up on this machine at this load;
-the load average is printed beside each row (on a shared machine, compare
-ratios, not seconds across invocations). The per-part table times the steps of
-one frame alone, in this process (median CPU and wall seconds).
+one invocation, so their ratio is the speed-up on this machine at this load.
+On a shared machine compare ratios, not seconds across invocations: the load
+average is printed beside each row, and at the start how many cores 1 and N
+busy processes get at that moment (the most a speed-up can be). CPU seconds
+(the run and its workers) show what the workers cost beyond one process:
+their start-up. The per-part table times the steps of one frame alone, in
+this process (median CPU and wall seconds).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import multiprocessing
 import os
 import platform
+import resource
 import tempfile
 import time
 from collections.abc import Iterator
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -67,26 +74,66 @@ def load() -> str:
 
 
 def whole_runs(
-    drives: int, frames: int, size: tuple[int, int], seed: int, settings: list[str], processes: list[int]
+    drives: int,
+    frames: int,
+    size: tuple[int, int],
+    seed: int,
+    settings: list[str],
+    processes: list[int],
+    repeat: int,
 ) -> None:
     print(f"\nwhole runs: {drives} drives x {frames} frames at {size[0]}x{size[1]} (seed {seed})")
-    print(f"{'setting':26s} {'processes':>9s} {'wall s':>8s} {'s/frame':>8s}  load average (1, 5, 15 min) after")
+    print(f"{'setting':26s} {'processes':>9s} {'wall s':>8s} {'s/frame':>8s} {'CPU s':>8s}  load average after")
     for name in settings:
         config = SynthConfig(drives=drives, frames=frames, seed=seed, image_size=size, **SETTINGS[name])
-        seconds: dict[int, float] = {}
-        for workers in processes:
-            with tempfile.TemporaryDirectory() as tmp:
-                start = time.perf_counter()
-                summary = generate(Path(tmp), config, workers=workers)
-                seconds[summary.workers] = time.perf_counter() - start
-            took = seconds[summary.workers]
-            print(
-                f"{LABELS[name]:26s} {summary.workers:9d} {took:8.1f} {took / (drives * frames):8.3f}  {load()}",
-                flush=True,
-            )
+        seconds: dict[int, list[float]] = {}
+        for _ in range(repeat):  # the process counts in turn, so that a change of load falls on all of them
+            for workers in processes:
+                with tempfile.TemporaryDirectory() as tmp:
+                    start, cpu_start = time.perf_counter(), _cpu_seconds()
+                    summary = generate(Path(tmp), config, workers=workers)
+                    took = time.perf_counter() - start
+                    cpu = _cpu_seconds() - cpu_start
+                seconds.setdefault(summary.workers, []).append(took)
+                print(
+                    f"{LABELS[name]:26s} {summary.workers:9d} {took:8.1f} {took / (drives * frames):8.3f} {cpu:8.1f}"
+                    f"  {load()}",
+                    flush=True,
+                )
         if 1 in seconds and len(seconds) > 1:
             most = max(seconds)
-            print(f"{'':26s} speed-up with {most} processes: {seconds[1] / seconds[most]:.2f}x", flush=True)
+            ratio = float(np.median(seconds[1]) / np.median(seconds[most]))
+            of = f" (medians of {repeat})" if repeat > 1 else ""
+            print(f"{'':26s} speed-up with {most} processes: {ratio:.2f}x{of}", flush=True)
+
+
+def cores_available(processes: list[int], seconds: float = 2.0) -> str:
+    """How many cores N busy processes get right now: what a speed-up can be, on a shared machine."""
+    context = multiprocessing.get_context("spawn")
+    got = []
+    for n in sorted(set(processes)):
+        results = context.Queue()
+        busy = [context.Process(target=_busy, args=(seconds, results)) for _ in range(n)]
+        for process in busy:
+            process.start()
+        cpu = sum(results.get() for _ in busy)
+        for process in busy:
+            process.join()
+        got.append(f"{n} busy process{'es' if n > 1 else ''} got {cpu / seconds:.2f} cores")
+    return ", ".join(got)
+
+
+def _busy(seconds: float, results: Any) -> None:
+    start, cpu = time.perf_counter(), time.process_time()
+    while time.perf_counter() - start < seconds:
+        pass
+    results.put(time.process_time() - cpu)
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (the workers, once the run has joined them)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def parts(frames: int, size: tuple[int, int], seed: int) -> None:
@@ -138,15 +185,17 @@ def main() -> None:
         "--settings", default="camera,velodyne", help=f"comma-separated, of {', '.join(SETTINGS)} (flow adds the flow)"
     )
     parser.add_argument("--processes", default="1,all", help="comma-separated process counts; 'all' = usable CPUs")
+    parser.add_argument("--repeat", type=int, default=1, help="run the process counts in turn this many times")
     parser.add_argument("--no-parts", action="store_true", help="skip the per-part table")
     args = parser.parse_args()
     size = parse_size(args.size)
     processes = [usable_cpus() if p == "all" else int(p) for p in args.processes.split(",")]
     print("machine:", machine())
     print("load average at the start:", load())
+    print("cores available now:", cores_available(processes))
     if not args.no_parts:
         parts(args.frames, size, args.seed)
-    whole_runs(args.drives, args.frames, size, args.seed, args.settings.split(","), processes)
+    whole_runs(args.drives, args.frames, size, args.seed, args.settings.split(","), processes, args.repeat)
     print("\nload average at the end:", load())
 
 
