@@ -116,6 +116,7 @@ def test_kill_9_of_a_worker_is_one_line_naming_its_drive_and_the_rerun_reuses_th
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), stderr
     assert f"a worker process died while labelling drive {drive} (killed by SIGKILL" in lines[0]
+    assert lines[0].count("_sync (") == 1  # the other worker, ended by the executor, is not blamed
     assert "labels.mcap.parts/ and reused by a rerun" in lines[0]
     assert not out.exists()
     kept = finished_parts(out)

@@ -31,7 +31,7 @@ from bevmod_label.overrides import Override
 FORMAT = "bevmod.labels/1"
 CALIBRATION_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
 SKIPPED_SUFFIX = ".skipped"  # a drive refused while labelling under --skip-invalid: the reason, as a part of its own
-PART_BYTES_PER_FRAME = 80_000  # labels, boxes, masks and a compressed depth map: what a part needs beyond its images
+PART_BYTES_PER_FRAME = 130_000  # beyond its images: labels, masks, depth (124 kB measured at 1242x375)
 
 
 def content_sha256(drive: KittiDrive, depth: bool) -> str:

@@ -31,7 +31,7 @@ from bevmod_label.overrides import Override, check_against, read_overrides
 from bevmod_label.shards import Shard
 from bevmod_label.stats import ClassCounts, statistics_record
 from bevmod_label.validate import check_drive
-from bevmod_label.workers import run_jobs
+from bevmod_label.workers import default_workers, run_jobs
 
 __all__ = ["FORMAT", "LabelSummary", "label_kitti"]
 
@@ -162,11 +162,11 @@ def _label_drives(
 
 def _check_workers(workers: int | None) -> int:
     if workers is None:
-        from bevmod_label.workers import default_workers
-
         return default_workers()
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers must be a whole number >= 1, got {workers!r}", hint="0 or none means one per CPU")
+        raise ConfigError(
+            f"workers must be a whole number >= 1, got {workers!r}", hint="None (0 on the command line): one per CPU"
+        )
     return workers
 
 

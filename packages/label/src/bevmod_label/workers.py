@@ -19,6 +19,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +38,7 @@ def default_workers() -> int:
 def run_jobs(jobs: list[DriveJob], settings: JobSettings, workers: int, progress: Progress) -> list[Outcome]:
     """Each job's outcome, in job order: in this process for one worker (or one job), else in a process pool."""
     if workers <= 1 or len(jobs) <= 1:
-        outcomes = []
-        for job in jobs:
-            name = job.drive_path.name
-            outcomes.append(run_job(job, settings, lambda n, name=name: progress.advance(name, n), progress.log))
-        return outcomes
+        return [run_job(job, settings, partial(progress.advance, job.drive_path.name), progress.log) for job in jobs]
     return _Pool(min(workers, len(jobs)), progress).run(jobs, settings)
 
 
@@ -129,7 +126,7 @@ def _start_worker(messages: Any) -> None:
     global _messages
     _messages = messages
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the pool
-    signal.signal(signal.SIGTERM, lambda signum, frame: _leave())  # the parent ending the pool early
+    signal.signal(signal.SIGTERM, _ended)  # the parent ending the pool early
     parent = multiprocessing.parent_process()
     if parent is not None:  # a parent killed with -9 cannot end the pool: leave with it instead
         threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
@@ -137,15 +134,23 @@ def _start_worker(messages: Any) -> None:
 
 def _exit_with(parent_sentinel: int) -> None:
     multiprocessing.connection.wait([parent_sentinel])
-    _leave()
+    _remove_my_partials()
+    os._exit(1)
 
 
-def _leave() -> None:
-    """Exit at once, removing this worker's temporary part (a SystemExit would be caught by the executor's loop)."""
+def _ended(signum: int, frame: Any) -> None:
+    """Remove this worker's temporary part, then die of the signal as if unhandled (so its exit code says SIGTERM).
+
+    Not a SystemExit: the executor's loop would catch it and keep the worker alive."""
+    _remove_my_partials()
+    signal.signal(signum, signal.SIG_DFL)
+    os.kill(os.getpid(), signum)
+
+
+def _remove_my_partials() -> None:
     if _parts_folder is not None:
         for tmp in _parts_folder.glob(f".*.{os.getpid()}.partial"):
             tmp.unlink(missing_ok=True)
-    os._exit(1)
 
 
 def _run(job: DriveJob, settings: JobSettings) -> Outcome:
