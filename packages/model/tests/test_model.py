@@ -62,7 +62,17 @@ def test_lift_learns_its_depth_distributions():
     config = light_config(view_transform="lift")
     model = build_model(config)
     model(*inputs(config)).square().mean().backward()
-    assert all(head.weight.grad.abs().sum() > 0 for head in model.view_transform.depth)
+    depth_net = model.view_transform.depth_net
+    assert all(layer.weight.grad.abs().sum() > 0 for layer in (depth_net.conv1, depth_net.conv2, depth_net.logits))
+
+
+def test_lift_returns_its_depth_logits_at_a_quarter_of_the_input():
+    config = light_config(view_transform="lift")
+    logits, depth = build_model(config)(*inputs(config), with_depth=True)
+    width, height = config.input_size
+    assert depth.shape == (logits.shape[0], config.lift_depth_bins, height // 4, width // 4)
+    other = light_config()
+    assert build_model(other)(*inputs(other), with_depth=True)[1] is None  # the other views have no depth
 
 
 @pytest.mark.parametrize(("view", "uses_P"), [("learned", False), ("ipm", True), ("lift", True)])
@@ -164,3 +174,19 @@ def test_lift_puts_a_pixel_at_a_depth_into_the_cell_under_that_point():
     col, row = grid.to_pixel(X[0], X[2])
     assert bev.sum() == pytest.approx(1.0)
     assert bev[0, 0, int(row), int(col)] == pytest.approx(1.0)
+
+
+def test_the_column_splat_equals_the_pixel_splat_where_rows_do_not_move_a_point():
+    grid = bev_grid_at_stride(BEVGrid(), 8)
+    lift = LiftSplat([grid] * 5, (1,) * 5, 1.65, 0.0, bins=24)
+    h, w = 47, 156  # 1242x375 at stride 8
+    torch.manual_seed(0)
+    features = torch.rand(2, 3, h, w)
+    depth_probs = torch.rand(2, 24, h, w).softmax(dim=1)
+    P = projection_at_stride(torch.from_numpy(KITTI_P).float()[None].expand(2, 3, 4), 8)
+    rays, origin = lift.rays_in_road_frame(P, h, w)
+    by_columns = lift.splat_columns(features, depth_probs, rays.view(2, 3, h, w), origin, grid)
+    by_pixels = lift.splat_pixels(features, depth_probs, rays, origin, grid)
+    assert by_columns.shape == (2, 3, grid.rows, grid.cols) and by_pixels.sum() > 1
+    torch.testing.assert_close(by_columns, by_pixels, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(lift.splat(features, depth_probs, P, grid), by_columns)

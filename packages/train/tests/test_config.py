@@ -10,12 +10,12 @@ import torch
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig
-from bevmod_train import VARIANTS, Ranger, TrainConfig, preset
+from bevmod_train import RECOMMENDED, VARIANTS, Ranger, TrainConfig, preset
 from bevmod_train.optim import build_optimizer, build_scheduler
 
 
 def test_paper_preset_is_the_papers_setup():
-    config = preset("paper")
+    config = preset("paper", "flow")
     assert (config.batch_size, config.epochs, config.optimizer) == (16, 60, "ranger")
     assert config.model == ModelConfig()  # ResNet18 at width 64, 832x256, the labels' default grid
     assert config.model.encoder_width == 64 and config.model.grid == BEVGrid()
@@ -27,6 +27,16 @@ def test_every_variant_of_every_preset_round_trips_through_its_dict(variant):
         config = preset(name, variant, val_drives=("*_0004_sync",))
         assert TrainConfig.from_dict(config.to_dict()) == config
         assert config.model.motion == VARIANTS[variant]["motion"]
+
+
+def test_the_recommended_variant_is_the_default_and_the_only_one_with_depth_supervision():
+    config = preset("tiny")
+    assert (config.variant, config.model.view_transform, config.model.motion) == (RECOMMENDED, "lift", "flow")
+    assert config.depth_weight > 0 and preset("tiny", "lift").depth_weight == 0
+    with pytest.raises(ConfigError, match="depth weight"):
+        preset("tiny", "lift", depth_weight=1.0)
+    with pytest.raises(ConfigError, match="depth weight"):
+        preset("tiny", "depth", depth_weight=0.0)
 
 
 def test_refusals():

@@ -14,11 +14,12 @@ from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import OBJECT_TYPES
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_core.labels import BevLabels, LabelsReader
+from bevmod_core.progress import NullProgress
 from bevmod_core.samples import Sample, check_pair, usable_samples
 from bevmod_label import LabelConfig
-from bevmod_model.inputs import rgb_tensor
-from bevmod_train.data import FrameDataset, check_front_view_classes, split_drives, target_classes
-from bevmod_train.transforms import flip_about_principal_point, flipped_projection
+from bevmod_model.inputs import network_inputs
+from bevmod_train.data import FrameDataset, check_front_view_classes, prepare, split_drives, target_classes
+from bevmod_train.transforms import flipped_projection
 
 
 @pytest.fixture
@@ -75,16 +76,30 @@ def test_front_head_on_vehicles_needs_vehicle_only_labels(readers):
     check_front_view_classes(labels, small_config("front", classes="all"))
 
 
+def frames(readers, config, augment=False) -> FrameDataset:
+    labels, flow = readers
+    return FrameDataset(
+        prepare(labels, flow, usable_samples(labels, flow), config, NullProgress(), "test"), config, augment
+    )
+
+
 def test_sample_tensors(readers):
     labels, flow = readers
     config = small_config()
-    dataset = FrameDataset(labels, flow, usable_samples(labels, flow), config, augment=False)
+    dataset = frames(readers, config)
     item = dataset[3]
     assert item["rgb"].shape == (3, 48, 128) and item["motion"].shape == (2, 48, 128)
     assert item["target"].shape == (2, 50, 50) and item["target"].dtype == torch.float32
     camera = labels.camera(DRIVES[0])
     expected_P = scale_projection(camera.P, (camera.width, camera.height), (128, 48))
     np.testing.assert_allclose(item["P"].numpy(), expected_P, rtol=1e-6)
+    # Made once by the model package's input contract, kept in float16: within its rounding of that.
+    sample = dataset.prepared.samples[3]
+    contract = network_inputs(config.model, labels.image(sample.drive, sample.frame), camera.P,
+                              flow=flow.flow(sample.drive, sample.frame))  # fmt: skip
+    torch.testing.assert_close(item["rgb"], contract["rgb"], rtol=2e-3, atol=2e-3)
+    torch.testing.assert_close(item["motion"], contract["motion"], rtol=2e-3, atol=1e-4)
+    assert item["depth"].shape == (48, 128) and not item["depth"].any()  # the real sample has no Velodyne scans
 
 
 def test_vehicle_classes_are_car_van_truck():
@@ -101,41 +116,37 @@ def test_vehicle_classes_are_car_van_truck():
 
 
 def test_targets_hold_the_moving_and_the_parked_cars(readers):
-    labels, flow = readers
-    dataset = FrameDataset(labels, flow, usable_samples(labels, flow), small_config(), augment=False)
-    moving, static = dataset.target(0)
+    moving, static = frames(readers, small_config())[0]["target"].bool()
     assert moving.shape == (50, 50) and 4 <= moving.sum() <= 10  # a 4.3 x 1.7 m car on 1 m cells
     assert static.sum() > moving.sum()
     assert not (moving & static).any()
 
 
 def test_flipped_sample_mirrors_target_and_flow_and_keeps_the_camera(readers):
-    labels, flow = readers
-    samples = usable_samples(labels, flow)
-    plain = FrameDataset(labels, flow, samples, small_config(jitter=0.0), augment=False)
-    flipped = FrameDataset(labels, flow, samples, small_config(jitter=0.0, flip_probability=1.0), augment=True)
+    labels, _ = readers
+    plain = frames(readers, small_config(jitter=0.0))
+    flipped = frames(readers, small_config(jitter=0.0, flip_probability=1.0), augment=True)
     a, b = plain[2], flipped[(0, 2)]
     torch.testing.assert_close(b["target"], a["target"].flip(-1))
-    camera = labels.camera(samples[2].drive)
+    camera = labels.camera(plain.prepared.samples[2].drive)
     P_flipped = scale_projection(flipped_projection(camera.P), (camera.width, camera.height), (128, 48))
-    np.testing.assert_allclose(b["P"].numpy(), P_flipped, rtol=1e-6)
+    np.testing.assert_allclose(b["P"].numpy(), P_flipped, rtol=1e-5)
     # The same camera but for its few-millimetre rectification offset, mirrored with the world.
     np.testing.assert_allclose(b["P"][:, :3], a["P"][:, :3])
     assert abs(b["P"][0, 3] - a["P"][0, 3]) < 0.5
-    # The image and the flow mirrored about the principal point, not the centre.
+    # The image and the flow mirrored about the principal point (cx = 51.2 of 128 here), not the centre.
     cx = a["P"][0, 2].item()
-    cols = np.arange(20, 100)
-    mirrored = np.round(2 * cx - cols).astype(int)
-    keep = (mirrored >= 0) & (mirrored < 128)
-    image = labels.image(samples[2].drive, samples[2].frame)
-    torch.testing.assert_close(b["rgb"], rgb_tensor(flip_about_principal_point(image, camera.P[0, 2]), (128, 48)))
-    assert (b["motion"][0, :, cols[keep]] * a["motion"][0, :, mirrored[keep]]).mean() < 0  # u changes sign
+    cols = np.arange(20, 80)
+    mirrored = 2 * cx - cols
+    lower = np.floor(mirrored).astype(int)
+    share = torch.from_numpy(mirrored - lower).float()
+    expected = a["rgb"][:, :, lower] * (1 - share) + a["rgb"][:, :, lower + 1] * share  # bilinear between columns
+    torch.testing.assert_close(b["rgb"][:, :, cols], expected, rtol=1e-3, atol=1e-3)
+    assert (b["motion"][0, :, cols] * a["motion"][0, :, np.round(mirrored).astype(int)]).mean() < 0  # u's sign
 
 
 def test_augmentation_depends_on_seed_epoch_and_index_only(readers):
-    labels, flow = readers
-    samples = usable_samples(labels, flow)
-    dataset = FrameDataset(labels, flow, samples, small_config(), augment=True)
+    dataset = frames(readers, small_config(), augment=True)
     first, again = dataset[(1, 4)], dataset[(1, 4)]
     torch.testing.assert_close(first["rgb"], again["rgb"], rtol=0, atol=0)
     assert not torch.equal(first["rgb"], dataset[(2, 4)]["rgb"])

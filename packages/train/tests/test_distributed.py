@@ -15,9 +15,10 @@ from train_inputs import small_config
 
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.labels import LabelsReader
+from bevmod_core.progress import NullProgress
 from bevmod_core.samples import usable_samples
 from bevmod_model import OUTPUT_CHANNELS, load_checkpoint
-from bevmod_train.data import FrameDataset
+from bevmod_train.data import FrameDataset, prepare
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.metrics import IoUCounter
 
@@ -62,7 +63,7 @@ def test_two_processes_train_one_run_written_by_rank_0(three_drives, tmp_path):
     criterion = WeightedBCE(ChannelWeights.from_frequencies(OUTPUT_CHANNELS, tuple(run["loss_weights_from"])))
     with LabelsReader(three_drives.labels) as labels, FlowCacheReader(three_drives.flow) as flow:
         val = [s for s in usable_samples(labels, flow) if s.drive in run["split"]["val"]]
-        dataset = FrameDataset(labels, flow, val, small_config(), augment=False)
+        dataset = FrameDataset(prepare(labels, flow, val, small_config(), NullProgress(), "val"), small_config(), False)
         counter = IoUCounter(2, torch.device("cpu"))
         with torch.no_grad():
             for batch in DataLoader(dataset, batch_size=1):

@@ -7,11 +7,18 @@ import math
 
 import pytest
 import torch
-from train_inputs import DRIVES, labelled, small_config
+from train_inputs import DRIVES, Inputs, labelled, small_config
 
 from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
+from bevmod_core.flowcache import FlowCacheReader
+from bevmod_core.labels import LabelsReader
+from bevmod_core.progress import NullProgress
+from bevmod_core.samples import usable_samples
+from bevmod_flow import FlowConfig, flow_cache
+from bevmod_label import label_kitti
 from bevmod_model import load_checkpoint
 from bevmod_model.model import ResNet18Encoder
+from bevmod_train.data import prepare
 from bevmod_train.loss import WeightedBCE
 from bevmod_train.run import load_run_config, train
 from bevmod_train.state import load_state
@@ -48,7 +55,7 @@ def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_p
     assert summary["status"] == "completed" and summary["epochs_done"] == 2
     assert summary["samples"] == {"train": 10, "val": 5}
     assert summary["split"] == {"train": list(DRIVES[:2]), "val": [DRIVES[2]]}
-    assert [key for key, _, _ in progress.started] == ["epoch 1", "epoch 2"]
+    assert [key for key, _, _ in progress.started] == ["prepare training", "prepare validation", "epoch 1", "epoch 2"]
     assert all("samples/s" in text and text.startswith("loss ") for text in progress.statuses)
 
     folder = tmp_path / "run"
@@ -151,3 +158,35 @@ def test_imagenet_initialisation_from_a_torchvision_state_dict_file(three_drives
     assert "initialised from ImageNet" in (tmp_path / "run" / "log.txt").read_text()
     record = json.loads((tmp_path / "run" / "run.json").read_text())
     assert len(record["inputs"]["pretrained"]["sha256"]) == 64
+
+
+@pytest.fixture(scope="module")
+def scanned(tmp_path_factory):
+    """Three synthetic drives with Velodyne scans, labelled with their LiDAR depth."""
+    from bevmod_synth import SynthConfig, generate
+
+    folder = tmp_path_factory.mktemp("scanned")
+    generate(folder / "kitti", SynthConfig(drives=3, frames=6, image_size=(248, 75), seed=3), workers=1)
+    inputs = Inputs(folder / "labels.mcap", folder / "flow.h5")
+    label_kitti(folder / "kitti", inputs.labels, workers=1)
+    flow_cache(inputs.labels, inputs.flow, FlowConfig(), workers=1)
+    return inputs
+
+
+def test_the_depth_variant_learns_depth_from_the_scans_and_says_so(scanned, tmp_path):
+    config = small_config("depth", model={"lift_depth_bins": 24}, epochs=1, precision="bf16")
+    summary = run(scanned, tmp_path / "run", config, Recorder())
+    assert summary["status"] == "completed"
+    record = load_checkpoint(tmp_path / "run" / "best.pt").record
+    assert record.variant == "depth" and "on 10 of 10 training frames" in record.depth_supervision
+    log = (tmp_path / "run" / "log.txt").read_text()
+    assert "depth: cross-entropy against projected Velodyne returns" in log
+    with LabelsReader(scanned.labels) as labels, FlowCacheReader(scanned.flow) as flow:
+        prepared = prepare(labels, flow, usable_samples(labels, flow)[:3], config, NullProgress(), "x")
+    returns = prepared.depth[prepared.depth > 0].float()
+    assert returns.numel() > 100 and returns.min() > 0 and returns.max() < 120  # metres, camera z
+
+
+def test_the_depth_variant_without_scans_is_one_clear_error(three_drives, tmp_path):
+    with pytest.raises(InputError, match="no training frame has a depth map"):
+        run(three_drives, tmp_path / "run", small_config("depth", model={"lift_depth_bins": 24}), Recorder())

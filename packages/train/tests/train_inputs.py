@@ -53,6 +53,7 @@ def labelled(kitti_sample: Path, folder: Path, drives: tuple[str, ...], config: 
 
 def small_config(variant: str = "flow", model: dict | None = None, **changes) -> TrainConfig:
     """The tiny preset at 128x48 on a 1 m grid, batch 2, no workers, one thread, drive 0003 held out."""
-    config = preset("tiny", variant, epochs=2, batch_size=2, workers=0, threads=1, val_drives=("*_0003_sync",))
+    config = preset("tiny", variant, epochs=2, batch_size=2, workers=0, threads=1, val_drives=("*_0003_sync",),
+                    precision="fp32")  # fmt: skip
     small = dataclasses.replace(config.model, input_size=(128, 48), grid=BEVGrid(cell=1.0), **(model or {}))
     return config.with_changes(model=small, **changes)

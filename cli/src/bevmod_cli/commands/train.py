@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 import bevmod_train
 from bevmod_cli.ui import err, out
 from bevmod_core.errors import ConfigError
-from bevmod_train import PRESETS, VARIANTS, load_run_config, preset
+from bevmod_train import PRESETS, RECOMMENDED, VARIANTS, load_run_config, preset
 
 
 class TrainBars:
@@ -57,7 +57,12 @@ def train(
         str | None, typer.Option("--preset", help=f"{' or '.join(PRESETS)} (default paper: the paper's settings).")
     ] = None,
     variant: Annotated[
-        str | None, typer.Option("--variant", help=f"Model variant: {', '.join(VARIANTS)} (default flow).")
+        str | None,
+        typer.Option(
+            "--variant",
+            help=f"Model variant: {', '.join(VARIANTS)} (default {RECOMMENDED}: lift with LiDAR-supervised depth, "
+            "RGB + flow; the paper's are flow, rgb_prev and front).",
+        ),
     ] = None,
     epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (default: the preset's).")] = None,
     batch_size: Annotated[
@@ -77,6 +82,17 @@ def train(
     ] = None,
     optimizer: Annotated[str | None, typer.Option("--optimizer", help="ranger (default) or adamw.")] = None,
     lr: Annotated[float | None, typer.Option("--lr", help="Learning rate (default: the preset's).")] = None,
+    weight_decay: Annotated[float | None, typer.Option("--weight-decay", help="Decoupled weight decay.")] = None,
+    depth_weight: Annotated[
+        float | None, typer.Option("--depth-weight", help="Weight of the LiDAR depth loss (variant depth).")
+    ] = None,
+    patience: Annotated[
+        int | None, typer.Option("--patience", help="Stop after this many epochs without a better validation IoU.")
+    ] = None,
+    precision: Annotated[
+        str | None,
+        typer.Option("--precision", help="auto (default: bf16 where the hardware has it), fp32 or bf16."),
+    ] = None,
     pretrained: Annotated[
         Path | None, typer.Option("--pretrained", help="A torchvision resnet18 state-dict file (ImageNet weights).")
     ] = None,
@@ -101,6 +117,10 @@ def train(
         "classes": classes,
         "optimizer": optimizer,
         "lr": lr,
+        "weight_decay": weight_decay,
+        "depth_weight": depth_weight,
+        "patience": patience,
+        "precision": precision,
         "seed": seed,
         "val_drives": tuple(val_drives) if val_drives else None,
         "split_file": None if split_file is None else str(split_file),
@@ -116,7 +136,7 @@ def train(
         raise ConfigError("give the run folder with --out (or --resume a run)")
     else:
         chosen = {k: v for k, v in changes.items() if v is not None and k not in ("preset", "variant")}
-        config, run_dir = preset(preset_name or "paper", variant or "flow", **chosen, **speed), out_dir
+        config, run_dir = preset(preset_name or "paper", variant or RECOMMENDED, **chosen, **speed), out_dir
 
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun, rank 0 speaks for the run
     with TrainBars() as bars:
@@ -133,7 +153,7 @@ def train(
             f"{best['epoch']} (best.pt); initialised {summary['initialisation']}"
         )
     out.print(result, highlight=False)
-    if summary["status"] != "completed":
+    if summary["status"].startswith("stopped"):  # a non-finite loss: the run did not finish its work
         raise typer.Exit(1)
 
 

@@ -21,7 +21,7 @@ import torch.nn.functional as F  # noqa: N812 (PyTorch's own convention)
 from torch import Tensor, nn
 
 from bevmod_model.config import OUTPUT_CHANNELS, ModelConfig, downsampled
-from bevmod_model.views import make_view_transform
+from bevmod_model.views import LiftSplat, make_view_transform
 
 # ---------------------------------------------------------------------------- encoder
 
@@ -173,13 +173,21 @@ class BEVModNet(nn.Module):
             if isinstance(module, nn.Conv2d):  # torchvision's ResNet initialisation
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
 
-    def forward(self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None) -> Tensor:
+    def forward(
+        self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None, with_depth: bool = False
+    ) -> Tensor | tuple[Tensor, Tensor | None]:
+        """Logits; with ``with_depth``, also the depth logits (B, D, H/4, W/4) of view transform "lift" (else None)."""
         self.check_inputs(rgb, motion, P)
         maps = self.rgb_encoder(rgb)
         if self.motion_encoder is not None and self.fusion is not None:
             maps = [fuse(a, m) for fuse, a, m in zip(self.fusion, maps, self.motion_encoder(motion), strict=True)]
-        maps = self.view_transform(maps, P)
-        return self.decoder(maps, self.output_sizes)
+        depth_logits = None
+        if isinstance(self.view_transform, LiftSplat):
+            maps, depth_logits = self.view_transform(maps, P)
+        else:
+            maps = self.view_transform(maps, P)
+        logits = self.decoder(maps, self.output_sizes)
+        return (logits, depth_logits) if with_depth else logits
 
     def check_inputs(self, rgb: Tensor, motion: Tensor | None, P: Tensor | None) -> None:
         """Shape errors here are bugs in the caller; say what was expected rather than fail deep inside a conv."""

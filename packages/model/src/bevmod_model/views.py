@@ -83,52 +83,129 @@ class FlatGroundIPM(nn.Module):
         ]
 
 
-class LiftSplat(nn.Module):
-    """View transform "lift": lift-splat (Philion & Fidler, ECCV 2020) at every scale.
+class DepthNet(nn.Module):
+    """Categorical depth for every pixel at stride 4, from the fused maps at strides 4, 8 and 16.
 
-    A 1x1 conv predicts a distribution over depth bins for every pixel; the
-    pixel's features, weighted by each bin's probability, are added to the BEV
-    cell under the point at that depth on the pixel's ray (a pillar over the
-    whole height). The bins reach a quarter beyond the grid's far edge, so a
+    Two 3x3 convolutions over the three maps (the coarser two upsampled) give
+    logits over the depth bins: enough context to place an object by its
+    contact with the road and its apparent size. These logits are what a
+    LiDAR-supervised run trains against the projected scans (CaDDN, BEVDepth).
+    """
+
+    STRIDE = 4
+
+    def __init__(self, widths: tuple[int, ...], bins: int):
+        super().__init__()
+        hidden = max(32, 2 * widths[1])
+        self.conv1 = nn.Conv2d(widths[1] + widths[2] + widths[3], hidden, 3, padding=1, bias=False)
+        self.bn1 = nn.BatchNorm2d(hidden)
+        self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1, bias=False)
+        self.bn2 = nn.BatchNorm2d(hidden)
+        self.logits = nn.Conv2d(hidden, bins, 1)
+
+    def forward(self, maps: list[Tensor]) -> Tensor:
+        """(B, D, h4, w4) depth logits from the five maps at strides 2 .. 32."""
+        size = maps[1].shape[-2:]
+        x = torch.cat([maps[1], *(resize_to(m, size) for m in maps[2:4])], dim=1)
+        x = F.relu(self.bn1(self.conv1(x)))
+        x = F.relu(self.bn2(self.conv2(x)))
+        return self.logits(x)
+
+
+def resize_to(x: Tensor, size: torch.Size | tuple[int, int]) -> Tensor:
+    """Bilinear, with the first and last pixels aligned: pixel j of a map at stride s is centred on input pixel s*j."""
+    if tuple(x.shape[-2:]) == tuple(size):
+        return x
+    return F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=True)
+
+
+def depth_bin_centres(grid: BEVGrid, camera_height: float, bins: int) -> Tensor:
+    """Bin centres (camera z, metres) from 0 to a quarter beyond the grid's far corner: uniform, ``far / bins`` wide."""
+    far = 1.25 * math.hypot(grid.z_max, camera_height)
+    return (torch.arange(bins, dtype=torch.float32) + 0.5) * (far / bins)
+
+
+class LiftSplat(nn.Module):
+    """View transform "lift": lift-splat (Philion & Fidler, ECCV 2020) at every scale, with one depth net.
+
+    `DepthNet` gives each pixel a distribution over depth bins (camera z);
+    resized to every scale, it weights the pixel's features, which are added to
+    the BEV cell under the point at that depth on the pixel's ray (a pillar over
+    the whole height). The bins reach a quarter beyond the grid's far edge, so a
     pixel with no road under it (sky, far background) can send its features
-    nowhere.
+    nowhere. ``forward`` also returns the depth logits, for supervision.
     """
 
     def __init__(self, grids: list[BEVGrid], widths: tuple[int, ...], camera_height: float, pitch: float, bins: int):
         super().__init__()
         self.grids, self.pitch = grids, pitch
-        self.depth = nn.ModuleList(nn.Conv2d(w, bins, 1) for w in widths)
+        self.depth_net = DepthNet(widths, bins)
         self.depths: Tensor
-        far = 1.25 * math.hypot(grids[0].z_max, camera_height)
-        self.register_buffer("depths", (torch.arange(bins) + 0.5) * (far / bins), persistent=False)
+        self.register_buffer("depths", depth_bin_centres(grids[0], camera_height, bins), persistent=False)
 
-    def forward(self, maps: list[Tensor], P: Tensor) -> list[Tensor]:
-        return [
-            self.splat(m, head(m).softmax(dim=1), projection_at_stride(P, stride), grid)
-            for m, head, stride, grid in zip(maps, self.depth, STRIDES, self.grids, strict=True)
+    def forward(self, maps: list[Tensor], P: Tensor) -> tuple[list[Tensor], Tensor]:
+        logits = self.depth_net(maps)
+        bev = [
+            self.splat(m, resize_to(logits, m.shape[-2:]).softmax(dim=1), projection_at_stride(P, stride), grid)
+            for m, stride, grid in zip(maps, STRIDES, self.grids, strict=True)
         ]
+        return bev, logits
 
     def splat(self, features: Tensor, depth_probs: Tensor, P: Tensor, grid: BEVGrid) -> Tensor:
         """Sum ``features`` (B, C, h, w) weighted by ``depth_probs`` (B, D, h, w) into (B, C, rows, cols)."""
-        batch, channels, h, w = features.shape
-        cells = grid.rows * grid.cols
-        # Accumulate in float32 (under autocast too): a near cell sums thousands of contributions.
-        # Contiguous (B, C, h*w), even from channels_last maps: scatter_add_ along h*w is 3x slower otherwise.
-        features = features.float().flatten(2).contiguous()
-        depth_probs = depth_probs.float().flatten(2).contiguous()
-        bev = features.new_zeros(batch, channels, cells + 1)  # the extra cell collects points off the grid
+        batch, _, h, w = features.shape
         with torch.no_grad(), torch.autocast(P.device.type, enabled=False):
             rays, origin = self.rays_in_road_frame(P.float(), h, w)
-        # One depth bin at a time keeps memory at one map's size, in training too.
+            # With the camera level (pitch 0) and no skew, a point's x and z depend on its column and depth only,
+            # not on its row: the rows can then be summed before the splat, one matrix product instead of D scatters.
+            columns = rays.view(batch, 3, h, w)[:, [0, 2]]
+            separable = bool((columns - columns[:, :, :1]).abs().max() < 1e-6)
+        if separable:
+            return self.splat_columns(features, depth_probs, rays.view(batch, 3, h, w), origin, grid)
+        return self.splat_pixels(features, depth_probs, rays, origin, grid)
+
+    def splat_columns(
+        self, features: Tensor, depth_probs: Tensor, rays: Tensor, origin: Tensor, grid: BEVGrid
+    ) -> Tensor:
+        """The splat when a point's cell does not depend on its row: rows summed per column and depth bin first."""
+        # Under autocast the product runs in bf16 (accumulating in fp32); the scatter adds in float32.
+        summed = torch.einsum("bcvu,bdvu->bcdu", features, depth_probs)  # (B, C, D, w)
+        x = self.depths.view(1, -1, 1) * rays[:, 0, :1] - origin[:, 0:1]  # (B, D, w)
+        z = self.depths.view(1, -1, 1) * rays[:, 2, :1] - origin[:, 2:3]
+        bev = self._scatter(summed.flatten(2), x.flatten(1), z.flatten(1), grid)
+        return bev[..., :-1].view(*bev.shape[:2], grid.rows, grid.cols)
+
+    def splat_pixels(
+        self, features: Tensor, depth_probs: Tensor, rays: Tensor, origin: Tensor, grid: BEVGrid
+    ) -> Tensor:
+        """The splat in general: one depth bin at a time, every pixel, keeping memory at one map's size."""
+        features = features.flatten(2)
+        depth_probs = depth_probs.flatten(2)
+        bev = None
         for d, depth in enumerate(self.depths):
-            with torch.no_grad():
-                points = depth * rays - origin  # (B, 3, h*w) road points at this depth, x and z used
-                col = torch.floor((points[:, 0] - grid.x_min) / grid.cell)  # BEVGrid.to_pixel
-                row = torch.floor((grid.z_max - points[:, 2]) / grid.cell)
-                inside = (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
-                index = torch.where(inside, row * grid.cols + col, cells).long()
-            bev.scatter_add_(2, index[:, None].expand(-1, channels, -1), features * depth_probs[:, d : d + 1])
-        return bev[..., :cells].view(batch, channels, grid.rows, grid.cols)
+            points = depth * rays - origin  # (B, 3, h*w) road points at this depth, x and z used
+            added = self._scatter(features * depth_probs[:, d : d + 1], points[:, 0], points[:, 2], grid)
+            bev = added if bev is None else bev + added
+        assert bev is not None
+        return bev[..., :-1].view(*bev.shape[:2], grid.rows, grid.cols)
+
+    @staticmethod
+    def _scatter(values: Tensor, x: Tensor, z: Tensor, grid: BEVGrid) -> Tensor:
+        """``values`` (B, C, N) added into the cells under the road points (x, z) (B, N): (B, C, cells + 1).
+
+        Float32 even under autocast (a near cell sums thousands of contributions); the last cell collects
+        the points off the grid.
+        """
+        batch, channels, _ = values.shape
+        cells = grid.rows * grid.cols
+        with torch.no_grad():
+            col = torch.floor((x - grid.x_min) / grid.cell)  # BEVGrid.to_pixel
+            row = torch.floor((grid.z_max - z) / grid.cell)
+            inside = (col >= 0) & (col < grid.cols) & (row >= 0) & (row < grid.rows)
+            index = torch.where(inside, row * grid.cols + col, cells).long()
+        # Contiguous (B, C, N), even from channels_last maps: scatter_add_ along N is 3x slower otherwise.
+        bev = values.new_zeros(batch, channels, cells + 1, dtype=torch.float32)
+        return bev.scatter_add_(2, index[:, None].expand(-1, channels, -1), values.float().contiguous())
 
     def rays_in_road_frame(self, P: Tensor, h: int, w: int) -> tuple[Tensor, Tensor]:
         """Per pixel, ``ray`` and ``origin`` (B, 3, h*w) in the road frame with ``point = depth * ray - origin``.

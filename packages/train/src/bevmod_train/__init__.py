@@ -7,8 +7,8 @@ summary = train("labels.mcap", "flow.h5", "run/", preset("tiny", val_drives=("*_
 ```
 """
 
-from bevmod_train.config import PRESETS, VARIANTS, TrainConfig, preset
+from bevmod_train.config import PRESETS, RECOMMENDED, VARIANTS, TrainConfig, preset
 from bevmod_train.ranger import Ranger
 from bevmod_train.run import load_run_config, train
 
-__all__ = ["PRESETS", "VARIANTS", "Ranger", "TrainConfig", "load_run_config", "preset", "train"]
+__all__ = ["PRESETS", "RECOMMENDED", "VARIANTS", "Ranger", "TrainConfig", "load_run_config", "preset", "train"]

@@ -12,7 +12,10 @@ Two presets (`preset`):
   drives, see the README).
 
 A variant (`VARIANTS`) picks the model's motion input, head and view transform
-on top of a preset.
+on top of a preset; variant ``depth`` (`RECOMMENDED`, the default of `preset`
+and of ``bevmod train``) is the lift view transform trained with LiDAR depth
+supervision on the RGB + flow streams. The paper's three configurations are
+``flow``, ``rgb_prev`` and ``front``.
 """
 
 from __future__ import annotations
@@ -32,8 +35,12 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "rgb": {"motion": "none", "head": "bev", "view_transform": "learned"},  # no motion input: an ablation
     "front": {"motion": "flow", "head": "front", "view_transform": "none"},  # front view, projected by IPM in eval
     "ipm": {"motion": "flow", "head": "bev", "view_transform": "ipm"},  # feature maps projected by flat-ground IPM
-    "lift": {"motion": "flow", "head": "bev", "view_transform": "lift"},  # lift-splat with per-pixel depth
+    "lift": {"motion": "flow", "head": "bev", "view_transform": "lift"},  # lift-splat, depth learned unsupervised
+    "depth": {"motion": "flow", "head": "bev", "view_transform": "lift"},  # lift-splat, LiDAR-supervised depth
 }
+DEPTH_SUPERVISED = ("depth",)  # variants whose depth head trains against projected LiDAR returns
+RECOMMENDED = "depth"
+PRECISIONS = ("auto", "fp32", "bf16")
 CLASS_SETS = ("vehicles", "all")
 OPTIMIZERS = ("ranger", "adamw")
 SCHEDULES = ("flat_cos", "cosine", "constant")
@@ -54,7 +61,11 @@ class TrainConfig:
     warmup_epochs: float = 0.0  # schedule "cosine" only
     min_lr_factor: float = 0.01  # the schedule's floor, as a fraction of lr
     grad_clip_norm: float = 1.0  # on the global gradient norm; 0 turns clipping off
-    amp: bool = True  # mixed precision on CUDA (bf16 where supported, else fp16 with loss scaling); ignored on CPU
+    # Autocast: "bf16" (with channels-last memory), "fp32", or "auto": bf16 where the hardware has it natively
+    # (CPUs with AMX or AVX512-BF16, CUDA GPUs with bf16), fp16 with loss scaling on older GPUs, fp32 elsewhere.
+    precision: str = "auto"
+    depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
+    patience: int = 0  # stop after this many epochs without a better validation moving IoU; 0: never
     classes: str = "vehicles"  # "vehicles" (Car, Van, Truck; the paper's choice) or "all" labelled classes
     val_drives: tuple[
         str, ...
@@ -72,6 +83,7 @@ class TrainConfig:
         object.__setattr__(self, "val_drives", tuple(self.val_drives))
         choices = {
             "variant": VARIANTS,
+            "precision": PRECISIONS,
             "classes": CLASS_SETS,
             "optimizer": OPTIMIZERS,
             "schedule": SCHEDULES,
@@ -82,10 +94,17 @@ class TrainConfig:
                 raise ConfigError(f"{name} {getattr(self, name)!r} is not one of {', '.join(allowed)}")
         if {k: getattr(self.model, k) for k in VARIANTS[self.variant]} != VARIANTS[self.variant]:
             raise ConfigError(f"the model configuration is not variant {self.variant!r} ({VARIANTS[self.variant]})")
-        if self.epochs < 1 or self.batch_size < 1 or min(self.workers, self.threads, self.seed) < 0:
+        supervised = self.variant in DEPTH_SUPERVISED
+        if supervised != (self.depth_weight > 0) or self.depth_weight < 0:
             raise ConfigError(
-                f"need epochs >= 1, batch size >= 1, workers, threads and seed >= 0; got {self.epochs}, "
-                f"{self.batch_size}, {self.workers}, {self.threads}, {self.seed}"
+                f"depth weight {self.depth_weight} with variant {self.variant!r}",
+                hint=f"variants {', '.join(DEPTH_SUPERVISED)} train their depth against LiDAR (weight > 0); "
+                "the others have none to supervise (weight 0)",
+            )
+        if self.epochs < 1 or self.batch_size < 1 or min(self.workers, self.threads, self.seed, self.patience) < 0:
+            raise ConfigError(
+                f"need epochs >= 1, batch size >= 1, workers, threads, seed and patience >= 0; got {self.epochs}, "
+                f"{self.batch_size}, {self.workers}, {self.threads}, {self.seed}, {self.patience}"
             )
         if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip_norm >= 0 and 0 <= self.min_lr_factor <= 1):
             raise ConfigError(
@@ -149,16 +168,27 @@ def _tiny_model(variant: str) -> ModelConfig:
 PRESETS = ("paper", "tiny")
 
 
-def preset(name: str, variant: str = "flow", **overrides: Any) -> TrainConfig:
+DEFAULT_DEPTH_WEIGHT = 1.0
+
+
+def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConfig:
     """The named preset for ``variant``, with ``overrides`` (TrainConfig fields) applied."""
     if name not in PRESETS:
         raise ConfigError(f"preset {name!r} is not one of {', '.join(PRESETS)}")
     if variant not in VARIANTS:
         raise ConfigError(f"variant {variant!r} is not one of {', '.join(VARIANTS)}")
+    depth_weight = DEFAULT_DEPTH_WEIGHT if variant in DEPTH_SUPERVISED else 0.0
     if name == "paper":
-        base = TrainConfig(preset="paper", variant=variant, model=_paper_model(variant))
+        base = TrainConfig(preset="paper", variant=variant, model=_paper_model(variant), depth_weight=depth_weight)
     else:
         base = TrainConfig(
-            preset="tiny", variant=variant, model=_tiny_model(variant), epochs=12, batch_size=4, lr=5e-3, workers=1
+            preset="tiny",
+            variant=variant,
+            model=_tiny_model(variant),
+            epochs=12,
+            batch_size=4,
+            lr=5e-3,
+            workers=1,
+            depth_weight=depth_weight,
         )
     return base.with_changes(**overrides)

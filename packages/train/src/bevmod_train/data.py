@@ -1,10 +1,17 @@
-"""Training samples from the labels MCAP and the flow cache: which frames, which split, and one sample's tensors.
+"""Training samples from the labels MCAP and the flow cache: which frames, which split, and each sample's tensors.
 
 A sample is a frame with an image, a predecessor with an image, and a cached
-flow field (the flow from the predecessor to it). Splits are by drive, never
-by frame. Targets are the model's two output channels (moving, static) of the
-chosen classes, on the model's BEV grid (head "bev") or in the image plane at
-the input size (head "front").
+flow field (`bevmod_core.samples`). Splits are by drive, never by frame.
+Targets are the model's two output channels (moving, static) of the chosen
+classes, on the model's BEV grid (head "bev") or in the image plane at the
+input size (head "front"); where the labels hold LiDAR depth, the depth of
+each input pixel's nearest return (0 where there is none) is a target too.
+
+Every sample is made once, at the model's input size, by the model package's
+input contract (`bevmod_model.inputs.network_inputs`), and kept in memory
+(`PreparedSamples`): decoding PNGs and resizing flow every epoch would cost
+the training loop about half its speed on a CPU. The augmentation
+(`bevmod_train.transforms`) works on those small tensors.
 """
 
 from __future__ import annotations
@@ -12,30 +19,25 @@ from __future__ import annotations
 import fnmatch
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset
+from torch.utils.data import DataLoader, Dataset
 
 from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import VEHICLE_CLASSES
-from bevmod_core.kitti.calib import scale_projection
 from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader
+from bevmod_core.progress import Progress
 from bevmod_core.samples import Sample
 from bevmod_model.inputs import network_inputs
 from bevmod_train.config import TrainConfig
-from bevmod_train.transforms import (
-    flip_about_principal_point,
-    flip_flow,
-    flipped_projection,
-    jitter,
-    photometric_factors,
-)
+from bevmod_train.transforms import flipped, jitter, photometric_factors
 
 
 def split_drives(drives: list[str], config: TrainConfig) -> tuple[list[str], list[str]]:
@@ -94,23 +96,37 @@ def check_front_view_classes(labels: LabelsReader, config: TrainConfig) -> None:
         )
 
 
-class FrameDataset(Dataset):
-    """One sample's tensors: rgb, motion (absent for motion "none"), P at the input size, target (2, rows, cols).
+@dataclass
+class PreparedSamples:
+    """Every sample's network inputs and targets at the model's sizes, made once, in memory (float16 where float)."""
 
-    Indexed by a sample number (no augmentation) or, for training, by
-    ``(epoch, number)`` from `EpochSampler`: the augmentation of a sample is then
-    drawn from a generator seeded with (seed, epoch, number), the same in any
-    worker, with any number of workers, and after a resume.
-    Readers are opened lazily in each process that reads (data-loader workers).
-    """
+    samples: list[Sample]
+    rgb: torch.Tensor  # (N, 3, H, W) normalised as network_inputs makes it
+    motion: torch.Tensor | None  # (N, 2|3, H, W): flow or the previous frame; None for motion "none"
+    P: torch.Tensor  # (N, 3, 4) float32, projecting into the input
+    target: torch.Tensor  # (N, 2, rows, cols) bool: moving, static
+    depth: torch.Tensor  # (N, H, W) LiDAR depth per input pixel (camera z, m), 0 where no return
 
-    def __init__(
-        self, labels: LabelsReader, flow: FlowCacheReader, samples: list[Sample], config: TrainConfig, augment: bool
-    ):
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    @property
+    def frames_with_depth(self) -> int:
+        return int((self.depth.flatten(1) > 0).any(dim=1).sum())
+
+    def positive_fractions(self) -> tuple[float, float]:
+        """Fraction of (moving, static) target cells, before augmentation."""
+        fractions = self.target.float().mean(dim=(0, 2, 3))
+        return float(fractions[0]), float(fractions[1])
+
+
+class _RawSamples(Dataset):
+    """One sample read from the labels and the flow cache and made into the network's inputs (for `prepare`)."""
+
+    def __init__(self, labels: LabelsReader, flow: FlowCacheReader, samples: list[Sample], config: TrainConfig):
         self.labels_path, self.flow_path = labels.path, flow.path
-        self.samples, self.config, self.augment = samples, config, augment
+        self.samples, self.model = samples, config.model
         self.cameras: dict[str, CameraInfo] = {d: labels.camera(d) for d in {s.drive for s in samples}}
-        self.field_sizes = {d: flow.field_size(d) for d in self.cameras}
         self.classes = target_classes(config)
         self.resample = GridResampler(labels.grid, config.model.grid) if config.model.head == "bev" else None
         self._readers: tuple[int, LabelsReader, FlowCacheReader] | None = None
@@ -126,66 +142,112 @@ class FrameDataset(Dataset):
             self._readers = (os.getpid(), LabelsReader(self.labels_path), FlowCacheReader(self.flow_path))
         return self._readers[1], self._readers[2]
 
-    def target(self, number: int) -> np.ndarray:
-        """bool (2, rows, cols): moving and static cells of the chosen classes, before augmentation."""
-        labels, _ = self.readers()
-        sample = self.samples[number]
+    def __getitem__(self, number: int) -> dict[str, torch.Tensor]:
+        labels, flow = self.readers()
+        s, model = self.samples[number], self.model
+        image = labels.image(s.drive, s.frame)
+        previous = labels.image(s.drive, s.frame - 1) if model.motion == "rgb_prev" else None
+        field = flow.flow(s.drive, s.frame) if model.motion == "flow" else None
+        item = network_inputs(model, image, self.cameras[s.drive].P, previous, field)
+        size = model.input_size
         if self.resample is None:
-            front = labels.front_view(sample.drive, sample.frame)
-            return np.stack([front == FRONT_VIEW_MOVING, front == FRONT_VIEW_STATIC])
-        moving, static = labels.bev(sample.drive, sample.frame).of_classes(self.classes)
-        return np.stack([self.resample(moving), self.resample(static)])
+            front = labels.front_view(s.drive, s.frame)
+            target = [resize_mask(front == FRONT_VIEW_MOVING, size), resize_mask(front == FRONT_VIEW_STATIC, size)]
+        else:
+            moving, static = labels.bev(s.drive, s.frame).of_classes(self.classes)
+            target = [self.resample(moving), self.resample(static)]
+        item["target"] = torch.from_numpy(np.stack(target))
+        depth = labels.depth(s.drive, s.frame) if labels.has_depth(s.drive, s.frame) else None
+        item["depth"] = torch.from_numpy(
+            np.zeros(size[::-1], np.float32) if depth is None else sparse_at_size(depth, size)
+        )
+        return {k: v.half() if v.is_floating_point() and k != "P" else v for k, v in item.items()}
+
+
+def resize_mask(mask: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A boolean image-plane mask at ``size`` (width, height), by majority of area."""
+    return cv2.resize(mask.astype(np.float32), size, interpolation=cv2.INTER_AREA) >= 0.5
+
+
+def sparse_at_size(depth: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """A sparse depth map (H, W), 0 = none, at ``size`` (width, height): the nearest return within each new pixel."""
+    height, width = depth.shape
+    rows, cols = np.nonzero(depth)
+    out_w, out_h = size
+    # The new pixel that covers each return's pixel centre (pixel centres aligned, as scale_projection's P).
+    u = np.minimum(((cols + 0.5) * out_w / width).astype(np.int64), out_w - 1)
+    v = np.minimum(((rows + 0.5) * out_h / height).astype(np.int64), out_h - 1)
+    nearest = np.full((out_h, out_w), np.inf, np.float32)
+    np.minimum.at(nearest, (v, u), depth[rows, cols])
+    nearest[np.isinf(nearest)] = 0.0
+    return nearest
+
+
+def prepare(
+    labels: LabelsReader,
+    flow: FlowCacheReader,
+    samples: list[Sample],
+    config: TrainConfig,
+    progress: Progress,
+    what: str,
+) -> PreparedSamples:
+    """Read and make every sample once, in ``config.workers`` processes; a progress bar over the samples."""
+    raw = _RawSamples(labels, flow, samples, config)
+    loader = DataLoader(raw, batch_size=16, num_workers=config.workers, collate_fn=_stack)
+    progress.start(f"prepare {what}", f"preparing {what} samples", len(samples))
+    parts: dict[str, list[torch.Tensor]] = {}
+    for batch in loader:
+        for key, value in batch.items():
+            parts.setdefault(key, []).append(value)
+        progress.advance(f"prepare {what}", len(batch["rgb"]))
+    tensors = {key: torch.cat(values) for key, values in parts.items()}
+    return PreparedSamples(
+        samples=samples,
+        rgb=tensors["rgb"],
+        motion=tensors.get("motion"),
+        P=tensors["P"],
+        target=tensors["target"],
+        depth=tensors["depth"],
+    )
+
+
+def _stack(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    return {key: torch.stack([item[key] for item in items]) for key in items[0]}
+
+
+class FrameDataset(Dataset):
+    """One sample's tensors from `PreparedSamples`: rgb, motion, P, target, depth; augmented for training.
+
+    Indexed by a sample number (no augmentation) or, for training, by
+    ``(epoch, number)`` from `EpochSampler`: the augmentation of a sample is then
+    drawn from a generator seeded with (seed, epoch, number), the same in any
+    worker, with any number of workers, and after a resume.
+    """
+
+    def __init__(self, prepared: PreparedSamples, config: TrainConfig, augment: bool):
+        self.prepared, self.config, self.augment = prepared, config, augment
+
+    def __len__(self) -> int:
+        return len(self.prepared)
 
     def __getitem__(self, key: int | tuple[int, int]) -> dict[str, torch.Tensor]:
         epoch, number = key if isinstance(key, tuple) else (0, key)
-        labels, flow = self.readers()
-        sample, model = self.samples[number], self.config.model
-        camera = self.cameras[sample.drive]
-        image = labels.image(sample.drive, sample.frame)
-        previous = labels.image(sample.drive, sample.frame - 1) if model.motion == "rgb_prev" else None
-        field = flow.flow(sample.drive, sample.frame) if model.motion == "flow" else None
-        target = self.target(number)
-        P = camera.P
-
+        p, model = self.prepared, self.config.model
+        item = {
+            "rgb": p.rgb[number].float(),
+            "P": p.P[number],
+            "target": p.target[number],
+            "depth": p.depth[number].float(),
+        }
+        if p.motion is not None:
+            item["motion"] = p.motion[number].float()
         rng = np.random.default_rng([self.config.seed, epoch, number]) if self.augment else None
         if rng is not None and rng.random() < self.config.flip_probability:
-            cx = P[0, 2] / P[2, 2]
-            image = flip_about_principal_point(image, cx)
-            previous = None if previous is None else flip_about_principal_point(previous, cx)
-            if field is not None:
-                cx_field = scale_projection(P, (camera.width, camera.height), self.field_sizes[sample.drive])[0, 2]
-                field = flip_flow(field, cx_field)
-            if self.resample is None:
-                target = np.stack([flip_about_principal_point(t.view(np.uint8), cx, nearest=True) > 0 for t in target])
-            else:
-                target = target[:, :, ::-1]  # the grid is symmetric about x = 0
-            P = flipped_projection(P)
-        item = network_inputs(model, image, P, previous, field)
-        item["target"] = torch.from_numpy(self._at_output_size(target))
-        if rng is not None and self.config.jitter > 0:  # at the input size: cheaper than on the full frame
+            item = flipped(item, model.head == "bev", model.motion)
+        if rng is not None and self.config.jitter > 0:
             factors = photometric_factors(rng, self.config.jitter)
             item["rgb"] = jitter(item["rgb"], factors)
-            if previous is not None:
+            if model.motion == "rgb_prev":
                 item["motion"] = jitter(item["motion"], factors)
+        item["target"] = item["target"].float()
         return item
-
-    def _at_output_size(self, target: np.ndarray) -> np.ndarray:
-        """float32 (2, rows, cols); a front-view target is resized to the input size by majority of area."""
-        if self.resample is not None:
-            return np.ascontiguousarray(target, dtype=np.float32)
-        width, height = self.config.model.input_size
-        resized = [
-            cv2.resize(t.astype(np.float32), (width, height), interpolation=cv2.INTER_AREA) >= 0.5 for t in target
-        ]
-        return np.stack(resized).astype(np.float32)
-
-
-def positive_fractions(dataset: FrameDataset) -> tuple[float, float]:
-    """Fraction of (moving, static) target cells over the dataset, before augmentation."""
-    positives = np.zeros(2)
-    cells = 0
-    for number in range(len(dataset)):
-        target = dataset._at_output_size(dataset.target(number))
-        positives += target.sum(axis=(1, 2))
-        cells += target[0].size
-    return float(positives[0] / cells), float(positives[1] / cells)

@@ -19,7 +19,7 @@ from bevmod_core.progress import Progress
 from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
-from bevmod_train.loss import WeightedBCE
+from bevmod_train.loss import DepthLoss, WeightedBCE
 from bevmod_train.metrics import IoUCounter
 from bevmod_train.progress import show_status
 from bevmod_train.records import write_metrics
@@ -38,6 +38,7 @@ class Parts:
     scheduler: torch.optim.lr_scheduler.LRScheduler
     scaler: torch.amp.GradScaler
     criterion: WeightedBCE
+    depth_loss: DepthLoss | None  # LiDAR depth supervision of the lift's depth net (variant "depth")
     sampler: EpochSampler
     train_loader: DataLoader
     val_loader: DataLoader
@@ -55,14 +56,19 @@ class Parts:
 def fit(p: Parts, start_epoch: int) -> str:
     """Train epochs ``start_epoch`` .. ``config.epochs - 1``; returns "completed" or why it stopped."""
     device, world = p.processes.device, p.processes.world
+    if start_epoch and (stopped := early_stop(p, start_epoch)) is not None:  # a resumed run that had stopped
+        return stopped
     for epoch in range(start_epoch, p.config.epochs):
         p.sampler.set_epoch(epoch)
         key, started, loss_sum, steps = f"epoch {epoch + 1}", time.perf_counter(), 0.0, len(p.train_loader)
         p.progress.start(key, f"epoch {epoch + 1}/{p.config.epochs}", steps)
         for step, batch in enumerate(p.train_loader):
-            batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+            batch = to_device(batch, device, p.amp_dtype)
             with autocast(device, p.amp_dtype):
-                loss = p.criterion(p.model(batch["rgb"], batch.get("motion"), batch["P"]), batch["target"])
+                logits, depth_logits = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_depth=True)
+                loss = p.criterion(logits, batch["target"])
+                if p.depth_loss is not None and depth_logits is not None:
+                    loss = loss + p.config.depth_weight * p.depth_loss(depth_logits, batch["depth"])
             # Every process sees the mean loss, so all stop together on a non-finite one, before backward.
             mean_loss = loss.detach().clone()
             sum_over_processes([mean_loss], p.processes)
@@ -108,9 +114,35 @@ def fit(p: Parts, start_epoch: int) -> str:
         )
         best = p.best["val_moving_iou_at_threshold"]
         improved = moving_iou_at_threshold is not None and (best is None or moving_iou_at_threshold > best)
-        if p.processes.is_main:  # the first epoch always writes best.pt, so that a finished run has one
-            save_epoch(p, epoch + 1, improved=improved or p.best["epoch"] is None)
+        if improved or p.best["epoch"] is None:  # the first epoch always makes best.pt, so a finished run has one
+            p.best = {"epoch": epoch + 1, "val_moving_iou_at_threshold": moving_iou_at_threshold}
+        if p.processes.is_main:
+            save_epoch(p, epoch + 1, improved=p.best["epoch"] == epoch + 1)
+        if (stopped := early_stop(p, epoch + 1)) is not None:
+            p.log(stopped)
+            return stopped
     return "completed"
+
+
+def early_stop(p: Parts, epochs_done: int) -> str | None:
+    """Why the run stops before its last epoch (``patience`` epochs without a better one), or None."""
+    if not p.config.patience or p.best["epoch"] is None or epochs_done >= p.config.epochs:
+        return None
+    if epochs_done - p.best["epoch"] < p.config.patience:
+        return None
+    return f"early stop after epoch {epochs_done}: no better validation moving IoU since epoch {p.best['epoch']}"
+
+
+def to_device(
+    batch: dict[str, torch.Tensor], device: torch.device, amp_dtype: torch.dtype | None
+) -> dict[str, torch.Tensor]:
+    """The batch on ``device``; images in channels-last memory under bf16 autocast, as the network is."""
+    moved = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+    if amp_dtype == torch.bfloat16:
+        for key in ("rgb", "motion"):
+            if key in moved:
+                moved[key] = moved[key].contiguous(memory_format=torch.channels_last)
+    return moved
 
 
 def _text(iou: float | None) -> str:
@@ -130,7 +162,7 @@ def evaluate(p: Parts) -> IoUCounter:
     p.net.eval()
     counter = IoUCounter(2, p.processes.device)
     for batch in p.val_loader:
-        batch = {k: v.to(p.processes.device, non_blocking=True) for k, v in batch.items()}
+        batch = to_device(batch, p.processes.device, p.amp_dtype)
         with autocast(p.processes.device, p.amp_dtype):
             logits = p.net(batch["rgb"], batch.get("motion"), batch["P"])
         counter.update(logits, batch["target"], p.criterion(logits, batch["target"]))
@@ -140,10 +172,8 @@ def evaluate(p: Parts) -> IoUCounter:
 
 
 def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
-    """last.pt, best.pt when validation moving IoU improved, then the resumable state.pt and the metrics."""
+    """last.pt, best.pt when this is the best epoch (``p.best``), then the resumable state.pt and the metrics."""
     metrics = p.history[-1]
-    if improved:
-        p.best = {"epoch": epochs_done, "val_moving_iou_at_threshold": metrics["val_moving_iou_at_threshold"]}
     record = dataclasses.replace(
         p.record,
         epoch=epochs_done,

@@ -72,3 +72,48 @@ class WeightedBCE(torch.nn.Module):
     def forward(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         weight = self.negative + (self.positive - self.negative) * target
         return F.binary_cross_entropy_with_logits(logits.float(), target, weight=weight)
+
+
+class DepthLoss(torch.nn.Module):
+    """Cross-entropy of the lift's depth distributions against projected LiDAR returns, where there are returns.
+
+    The target of a depth-net pixel (stride 4, centred on input pixel 4 j) is the
+    nearest return within its 4 x 4 input pixels; it is split between the two
+    bin centres around it in proportion to its distance from each (a soft
+    one-hot), so the expected depth can be learned finer than a bin. Pixels
+    with no return, and returns beyond the last bin centre, take no part: the
+    loss is the mean over the pixels that have a target (0 when none has).
+    """
+
+    def __init__(self, bin_centres: torch.Tensor, stride: int = 4):
+        super().__init__()
+        self.stride = stride
+        self.centres: torch.Tensor
+        self.register_buffer("centres", bin_centres.float().clone(), persistent=False)
+
+    def targets(self, depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+        """(B, h, w) nearest return per depth-net pixel from input-size depth (B, H, W), 0 = none."""
+        s, (h, w) = self.stride, size
+        inf = torch.full_like(depth, float("inf"))
+        nearest = torch.where(depth > 0, depth, inf)
+        # Windows [s j - s/2, s j + s/2): shift by s/2, then pad or crop to exactly s * (h, w).
+        padded = F.pad(nearest, (s // 2, 0, s // 2, 0), value=float("inf"))[:, : s * h, : s * w]
+        padded = F.pad(padded, (0, s * w - padded.shape[2], 0, s * h - padded.shape[1]), value=float("inf"))
+        pooled = padded.reshape(depth.shape[0], h, s, w, s).amin(dim=(2, 4))
+        return torch.where(torch.isinf(pooled), torch.zeros_like(pooled), pooled)
+
+    def forward(self, logits: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
+        target = self.targets(depth.float(), tuple(logits.shape[-2:]))
+        first, step = self.centres[0], self.centres[1] - self.centres[0]
+        position = (target - first) / step  # in bins, 0 at the first centre
+        valid = (target > 0) & (position >= 0) & (position <= len(self.centres) - 1)
+        if not valid.any():
+            return logits.float().sum() * 0.0  # keeps the graph; nothing to learn from in this batch
+        position = position.clamp(0, len(self.centres) - 1)
+        lower = position.floor().long().clamp(max=len(self.centres) - 2)
+        upper_share = (position - lower).unsqueeze(1)
+        soft = torch.zeros_like(logits, dtype=torch.float32)
+        soft.scatter_(1, lower.unsqueeze(1), 1.0 - upper_share)
+        soft.scatter_add_(1, (lower + 1).unsqueeze(1), upper_share)
+        cross_entropy = -(soft * F.log_softmax(logits.float(), dim=1)).sum(dim=1)
+        return cross_entropy[valid].mean()

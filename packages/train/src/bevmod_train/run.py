@@ -33,11 +33,13 @@ from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, sha256_file
 from bevmod_core.samples import check_pair, usable_samples
 from bevmod_model import OUTPUT_CHANNELS, ArtifactRef, BEVModNet, TrainingRecord, build_model, load_imagenet
+from bevmod_model.runtime import cpu_has_bf16
+from bevmod_model.views import DepthNet, LiftSplat
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
-from bevmod_train.data import FrameDataset, check_front_view_classes, positive_fractions, split_drives, target_classes
+from bevmod_train.data import FrameDataset, check_front_view_classes, prepare, split_drives, target_classes
 from bevmod_train.loop import Parts, fit
-from bevmod_train.loss import ChannelWeights, WeightedBCE
+from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
 from bevmod_train.records import RunLog, write_curves, write_metrics
 from bevmod_train.sampler import EpochSampler
@@ -88,8 +90,8 @@ def _train(
     stored = _check_resume(run_dir, config, inputs) if resume else None
     if not resume and processes.is_main:
         _check_fresh(run_dir)
-    train_set, val_set, split = _datasets(labels, flow, config)
-    fractions = tuple(stored["loss_weights_from"]) if stored else positive_fractions(train_set)
+    train_set, val_set, split = _datasets(labels, flow, config, progress)
+    fractions = tuple(stored["loss_weights_from"]) if stored else train_set.prepared.positive_fractions()
     weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
     provenance = make_provenance("train", config.to_dict(), inputs)
     run = {
@@ -101,6 +103,7 @@ def _train(
         "loss_weights_from": list(fractions),
         "loss_weights": weights.to_dict(),
         "initialisation": _initialisation(config),
+        "depth_supervision": _depth_supervision(config, train_set),
         "processes": processes.world,
         "device": str(processes.device),
         "provenance": provenance,
@@ -115,6 +118,7 @@ def _train(
         flow_settings=dict(flow.config),
         train_drives=tuple(split["train"]),
         val_drives=tuple(split["val"]),
+        depth_supervision=run["depth_supervision"],
         train_config=config.to_dict(),
         provenance=provenance,
     )
@@ -166,17 +170,19 @@ def _inputs(labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig) ->
 
 
 def _datasets(
-    labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig
+    labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig, progress: Progress
 ) -> tuple[FrameDataset, FrameDataset, dict[str, list[str]]]:
-    """The training set (augmented) and the validation set, split by drive."""
+    """The training set (augmented) and the validation set, split by drive, prepared once at the model's sizes."""
     samples = usable_samples(labels, flow)
     if not samples:
         raise InputError("no frame has an image, a predecessor and cached flow", labels.path)
     train_drives, val_drives = split_drives(sorted({s.drive for s in samples}), config)
-    train_set = FrameDataset(labels, flow, [s for s in samples if s.drive in train_drives], config, augment=True)
-    val_set = FrameDataset(labels, flow, [s for s in samples if s.drive in val_drives], config, augment=False)
-    if len(train_set) < config.batch_size:
-        raise ConfigError(f"{len(train_set)} training samples make no full batch of {config.batch_size}")
+    train_samples = [s for s in samples if s.drive in train_drives]
+    if len(train_samples) < config.batch_size:
+        raise ConfigError(f"{len(train_samples)} training samples make no full batch of {config.batch_size}")
+    val_samples = [s for s in samples if s.drive in val_drives]
+    train_set = FrameDataset(prepare(labels, flow, train_samples, config, progress, "training"), config, augment=True)
+    val_set = FrameDataset(prepare(labels, flow, val_samples, config, progress, "validation"), config, augment=False)
     return train_set, val_set, {"train": train_drives, "val": val_drives}
 
 
@@ -196,8 +202,8 @@ def _parts(
     if config.batch_size % processes.world:
         raise ConfigError(f"batch size {config.batch_size} does not split evenly over {processes.world} processes")
     batch = config.batch_size // processes.world
-    if processes.device.type == "cpu":
-        torch.set_num_threads(distributed.cpu_threads(config.threads, config.workers, processes.world))
+    if processes.device.type == "cpu":  # the loaders run in this process: the samples are prepared in memory
+        torch.set_num_threads(distributed.cpu_threads(config.threads, 0, processes.world))
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     random.seed(config.seed)
@@ -210,6 +216,8 @@ def _parts(
     sampler = EpochSampler(train_set, processes.rank, processes.world, config.seed)
     optimizer = build_optimizer(list(model.parameters()), config)
     amp_dtype = _amp_dtype(config, processes.device)
+    if amp_dtype == torch.bfloat16:  # the oneDNN and cuDNN kernels that make bf16 fast want channels-last memory
+        net.to(memory_format=torch.channels_last)
     val_share = Subset(val_set, range(processes.rank, len(val_set), processes.world))
     return Parts(
         config=config,
@@ -219,9 +227,10 @@ def _parts(
         scheduler=build_scheduler(optimizer, config, steps_per_epoch=len(sampler) // batch),
         scaler=torch.amp.GradScaler(processes.device.type, enabled=amp_dtype == torch.float16),
         criterion=WeightedBCE(weights).to(processes.device),
+        depth_loss=_depth_loss(config, net, train_set).to(processes.device) if config.depth_weight > 0 else None,
         sampler=sampler,
-        train_loader=_loader(train_set, batch, config.workers, processes, sampler=sampler),
-        val_loader=_loader(val_share, batch, config.workers, processes),
+        train_loader=_loader(train_set, batch, processes, sampler=sampler),
+        val_loader=_loader(val_share, batch, processes),
         processes=processes,
         amp_dtype=amp_dtype,
         run_dir=run_dir,
@@ -325,6 +334,8 @@ def _log_setup(
             f"targets: labels' BEV grid ({labels.grid.cell} m cells, {labels.grid.rows}x{labels.grid.cols}) {how} "
             f"onto the model's ({grid.cell} m cells, {grid.rows}x{grid.cols})"
         )
+    if run["depth_supervision"]:
+        log(f"depth: {run['depth_supervision']}")
     log(
         "loss weights (ENet's 1/ln(1.02 + p)): "
         + "; ".join(
@@ -335,9 +346,37 @@ def _log_setup(
 
 
 def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
-    if not config.amp or device.type != "cuda":
+    """The autocast dtype of ``config.precision`` on ``device``; None for fp32."""
+    if config.precision == "fp32":
         return None
-    return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    if config.precision == "bf16":
+        return torch.bfloat16
+    if device.type == "cuda":
+        return torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    return torch.bfloat16 if cpu_has_bf16() else None
+
+
+def _depth_supervision(config: TrainConfig, train_set: FrameDataset) -> str | None:
+    """How the depth head learns, in words (None: unsupervised or no depth head)."""
+    if config.depth_weight == 0:
+        return None
+    with_depth, total = train_set.prepared.frames_with_depth, len(train_set)
+    return (
+        f"cross-entropy against projected Velodyne returns (weight {config.depth_weight:g}) on {with_depth} of "
+        f"{total} training frames; frames without a scan train without the depth loss"
+    )
+
+
+def _depth_loss(config: TrainConfig, net: BEVModNet, train_set: FrameDataset) -> DepthLoss:
+    """The LiDAR depth loss on the lift's bins; refused when no training frame has a depth map to learn from."""
+    if train_set.prepared.frames_with_depth == 0:
+        raise InputError(
+            "variant 'depth' learns depth from LiDAR, and no training frame has a depth map (no Velodyne scans)",
+            hint="label drives with velodyne_points (bevmod synth writes them), or train variant 'lift'",
+        )
+    view = net.view_transform
+    assert isinstance(view, LiftSplat)
+    return DepthLoss(view.depths, DepthNet.STRIDE)
 
 
 def _device_ids(processes: distributed.Processes) -> list[int] | None:
@@ -345,15 +384,15 @@ def _device_ids(processes: distributed.Processes) -> list[int] | None:
 
 
 def _loader(
-    dataset: Any, batch: int, workers: int, processes: distributed.Processes, sampler: EpochSampler | None = None
+    dataset: Any, batch: int, processes: distributed.Processes, sampler: EpochSampler | None = None
 ) -> DataLoader:
+    """Batches from the prepared samples, made in this process (augmenting small tensors costs little)."""
     return DataLoader(
         dataset,
         batch_size=batch,
         sampler=sampler,
         shuffle=False,
         drop_last=sampler is not None,
-        num_workers=workers,
-        persistent_workers=workers > 0,
+        num_workers=0,
         pin_memory=processes.device.type == "cuda",
     )

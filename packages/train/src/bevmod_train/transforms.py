@@ -53,6 +53,35 @@ def flip_flow(flow: np.ndarray, cx: float) -> np.ndarray:
     return flipped
 
 
+def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dict[str, torch.Tensor]:
+    """A sample at the input size, mirrored about its principal point: images, flow (u negated), depth, target, P.
+
+    ``item`` holds rgb (3, H, W), motion (flow (2, H, W) or the previous frame), depth (H, W), target (2, ...)
+    and P (3, 4) projecting into the input; a BEV target mirrors about x = 0, an image-plane one like the images.
+    """
+    P = item["P"].double().numpy()
+    cx = float(P[0, 2] / P[2, 2])
+    out = dict(item)
+    out["rgb"] = _flip_channels(item["rgb"], cx)
+    if "motion" in item:
+        out["motion"] = _flip_channels(item["motion"], cx)
+        if motion == "flow":
+            out["motion"][0] *= -1
+    out["depth"] = torch.from_numpy(flip_about_principal_point(item["depth"].numpy(), cx, nearest=True))
+    if bev_target:
+        out["target"] = item["target"].flip(-1)
+    else:
+        mirrored = [flip_about_principal_point(t.numpy().view(np.uint8), cx, nearest=True) > 0 for t in item["target"]]
+        out["target"] = torch.from_numpy(np.stack(mirrored))
+    out["P"] = torch.from_numpy(flipped_projection(P).astype(np.float32))
+    return out
+
+
+def _flip_channels(x: torch.Tensor, cx: float) -> torch.Tensor:
+    """(C, H, W) float mirrored about the column u = cx, bilinear."""
+    return torch.from_numpy(flip_about_principal_point(x.permute(1, 2, 0).numpy(), cx)).permute(2, 0, 1).contiguous()
+
+
 def photometric_factors(rng: np.random.Generator, strength: float) -> tuple[float, float, float]:
     """(brightness, contrast, saturation) factors, each uniform in [1 - strength, 1 + strength]."""
     b, c, s = rng.uniform(1 - strength, 1 + strength, size=3)
