@@ -5,14 +5,15 @@ the name ``<drive>.<identity>.mcap``. The identity hashes everything that
 decides the part's bytes: the labels format, the label configuration, the
 drive's content hash (calibration, OXTS, tracklets, timestamps, images, and
 the Velodyne scans when depth is on), the override entries that apply to the
-drive with their numbers, and the code version. So a part is reused only by a
-run that would write exactly it; anything else labels the drive again. The
+drive with their numbers, and the code (library versions and a hash of the
+labeller's source). So a part is reused only by a run that would write exactly it; anything else labels the drive again. The
 part's bytes are checked against the checksum recorded when it was written
 before it is reused (a damaged part is discarded, said in the log, and redone).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -22,13 +23,14 @@ from typing import Any
 from bevmod_core.errors import BevmodError, InputError
 from bevmod_core.kitti import KittiDrive
 from bevmod_core.parts import PartsFolder
-from bevmod_core.provenance import code_version, sha256_file, sha256_json, versions
+from bevmod_core.provenance import sha256_file, sha256_json, versions
 from bevmod_label.config import LabelConfig
 from bevmod_label.drive_labels import DriveResult, label_drive
 from bevmod_label.mcap_out import read_part_result
 from bevmod_label.overrides import Override
 
 FORMAT = "bevmod.labels/1"
+PART_LIBRARIES = ("bevmod-core", "bevmod-label", "mcap", "numpy", "opencv-python-headless")  # they shape a part's bytes
 CALIBRATION_FILES = ("calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt")
 SKIPPED_SUFFIX = ".skipped"  # a drive refused while labelling under --skip-invalid: the reason, as a part of its own
 PART_BYTES_PER_FRAME = 130_000  # beyond its images: labels, masks, depth (124 kB measured at 1242x375)
@@ -61,13 +63,29 @@ def part_name(drive: str, config: LabelConfig, content: str, overrides: list[tup
             "label_config": config.to_dict(),
             "content_sha256": content,
             "overrides": [[number, o.to_dict()] for number, o in overrides],
-            "code": {
-                "commit": code_version()["commit"],
-                "versions": {k: v for k, v in versions().items() if k.startswith("bevmod") or k == "mcap"},
-            },
+            "code": code_identity(),
         }
     )
     return f"{drive}.{identity[:24]}.mcap"
+
+
+@functools.cache
+def code_identity() -> dict[str, Any]:
+    """The versions and the source of the code that writes a part: an edit to the labeller (or to the KITTI
+    readers, the depth projection or the MCAP layout it uses) makes new parts, an unrelated commit does not."""
+    import bevmod_core
+    import bevmod_label
+
+    core = Path(bevmod_core.__file__).parent
+    sources = [*Path(bevmod_label.__file__).parent.glob("*.py"), *(core / "kitti").glob("*.py")]
+    sources += [core / name for name in ("depth.py", "foxglove.py", "geometry.py", "grid.py", "labels.py")]
+    digest = hashlib.sha256()
+    for path in sorted(sources):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return {
+        "versions": {k: v for k, v in versions().items() if k in PART_LIBRARIES},
+        "source_sha256": digest.hexdigest(),
+    }
 
 
 @dataclass(frozen=True)
