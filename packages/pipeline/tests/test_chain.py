@@ -16,9 +16,10 @@ from bevmod_core.labels import LabelsReader
 from bevmod_core.predictions import bev_topic
 from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
+from bevmod_pipeline.chain import TEST_SEED_OFFSET
 
-TINY = ChainConfig(drives=3, val_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4, workers=0,
-                   speed_iterations=1)  # fmt: skip
+TINY = ChainConfig(drives=3, val_drives=1, test_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4,
+                   workers=1, speed_iterations=1)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -29,17 +30,26 @@ def chain(tmp_path_factory):
 def test_every_artifact_is_there(chain):
     out = chain.out_dir
     for name in ("chain.json", "INDEX.md", "labels.mcap", "flow.h5", "report/report.md", "report/report.json",
-                 "report/predictions.mcap", "runs/flow/best.pt", "runs/front/best.pt"):  # fmt: skip
+                 "report/predictions.mcap", "runs/depth/best.pt", "runs/front/best.pt", "split.json"):  # fmt: skip
         assert (out / name).is_file(), name
-    assert len(list((out / "kitti" / "2011_09_26").glob("*_sync"))) == 3
-    assert [row.name for row in chain.report.comparison] == ["flow-best", "front-best"]
-    assert chain.report.meta.frames.drives == ["2011_09_26_drive_0003_sync"]  # the held-out drive only
+    assert len(list((out / "kitti" / "2011_09_26").glob("*_sync"))) == 4
+    assert [row.name for row in chain.report.comparison] == ["depth-best", "front-best"]
+    # Trained on 0001-0002, chosen on 0003, scored on 0004 alone: a drive of another seed.
+    assert chain.report.meta.frames.drives == ["2011_09_26_drive_0004_sync"]
+    assert json.loads((out / "split.json").read_text()) == {
+        "train": ["2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync"],
+        "val": ["2011_09_26_drive_0003_sync"],
+    }
+    test_truth = json.loads(
+        (out / "kitti" / "2011_09_26" / "2011_09_26_drive_0004_sync" / "ground_truth.json").read_text()
+    )
+    assert test_truth["seed"] == TINY.seed + TEST_SEED_OFFSET
     index = (out / "INDEX.md").read_text()
     assert "runs/front/" in index and "Foxglove" in index
 
 
 def test_a_rerun_continues_and_keeps_what_is_done(chain):
-    before = {p: p.stat().st_mtime_ns for p in (chain.labels, chain.runs["flow"] / "best.pt")}
+    before = {p: p.stat().st_mtime_ns for p in (chain.labels, chain.runs["depth"] / "best.pt")}
     again = run_chain(chain.out_dir, TINY)
     assert again.steps[0].startswith("synth: kept") and again.steps[1].startswith("label: kept")
     assert "0 fields computed" in again.steps[2]
@@ -63,7 +73,7 @@ def _objects(path: Path) -> list[dict]:
 
 def test_predict_on_a_raw_drive(chain, tmp_path):
     drive = chain.out_dir / "kitti" / "2011_09_26" / "2011_09_26_drive_0003_sync"
-    summary = predict(chain.runs["flow"] / "best.pt", drive, tmp_path)
+    summary = predict(chain.runs["depth"] / "best.pt", drive, tmp_path)
     assert summary.frames == TINY.frames - 1 and summary.skipped == 1  # frame 0 has no predecessor
     records = _objects(tmp_path / "objects.jsonl")
     assert [r["frame"] for r in records] == list(range(1, TINY.frames))
@@ -89,7 +99,7 @@ def test_predict_on_a_labels_mcap_with_a_front_view_checkpoint(chain, tmp_path):
 
 def test_predict_refuses_what_it_cannot_read(chain, tmp_path):
     with pytest.raises(InputError):
-        predict(chain.runs["flow"] / "best.pt", tmp_path / "nowhere", tmp_path / "out")
+        predict(chain.runs["depth"] / "best.pt", tmp_path / "nowhere", tmp_path / "out")
     assert not (tmp_path / "out" / "predictions.mcap").exists()
 
 
@@ -108,7 +118,7 @@ def test_eval_predict_and_the_demo_table_agree_on_the_same_frames(chain, tmp_pat
     """One prediction path: the report's predictions (whose decisions make the demo's table and the figures) and
     `bevmod predict`'s on the same held-out frames are the same numbers; predict computes the flow afresh."""
     held_out = chain.report.meta.frames.drives
-    for variant in ("flow", "front"):
+    for variant in ("depth", "front"):
         out = tmp_path / variant
         predict(chain.runs[variant] / "best.pt", chain.labels, out, drives=held_out[0])
         name = f"{variant}-best"

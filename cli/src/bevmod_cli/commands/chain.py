@@ -30,8 +30,11 @@ def reproduce(
         "reproduction"
     ),
     drives: Annotated[
-        int, typer.Option("--drives", help="Synthetic drives; the last quarter is held out.")
+        int, typer.Option("--drives", help="Synthetic drives to train on; the last quarter validates.")
     ] = REPRODUCTION.drives,
+    test_drives: Annotated[
+        int, typer.Option("--test-drives", help="Drives of another seed, scored for the tables.")
+    ] = REPRODUCTION.test_drives,
     frames: Annotated[int, typer.Option("--frames", help="Frames per drive (10 Hz).")] = REPRODUCTION.frames,
     size: Annotated[str, typer.Option("--size", help="Image size WIDTHxHEIGHT (KITTI: 1242x375).")] = "x".join(
         map(str, REPRODUCTION.image_size)
@@ -55,6 +58,7 @@ def reproduce(
         REPRODUCTION,
         drives=drives,
         val_drives=max(1, drives // 4),
+        test_drives=test_drives,
         frames=frames,
         image_size=parse_size(size),
         preset=preset,
@@ -71,7 +75,10 @@ def _run(out_dir: Path, config: ChainConfig, what: str) -> None:
     minutes = (time.perf_counter() - started) / 60
     for step in result.steps:
         out.print(step, highlight=False, markup=False)
-    table = Table(title=f"{what}: held-out drives {', '.join(config.held_out)} ({minutes:.1f} min)")
+    table = Table(
+        title=f"{what}: {result.report.meta.frames.evaluated} frames of {len(config.test)} test drives of a seed no "
+        f"run saw ({minutes:.1f} min)"
+    )
     for column in (
         "run",
         "variant",

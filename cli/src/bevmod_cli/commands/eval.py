@@ -19,8 +19,10 @@ def eval_checkpoints(
     flow: Annotated[Path, typer.Option("--flow", help="Its flow cache (`bevmod flow`).")],
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json, figures, predictions.")],
     drives: Annotated[
-        str | None,
-        typer.Option("--drives", help="Glob on drive names to score (default: the checkpoints' validation drives)."),
+        list[str] | None,
+        typer.Option(
+            "--drives", help="Drive name or glob to score, repeatable (default: the checkpoints' validation drives)."
+        ),
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
     precision: Annotated[
@@ -43,7 +45,7 @@ def eval_checkpoints(
 ) -> None:
     """Score checkpoints on a labels MCAP: IoUs, per range and class, PR curves, IPM baseline, fps; write a report."""
     config = EvalConfig(
-        drives=drives,
+        drives=tuple(drives) if drives else None,
         device=device,
         precision=precision,
         threshold=threshold,

@@ -60,7 +60,7 @@ from bevmod_model.runtime import DEVICES, PRECISIONS, choose_device, cpu_has_bf1
 
 @dataclass(frozen=True)
 class EvalConfig:
-    drives: str | None = None  # glob on drive names; None: the checkpoints' validation drives (else every drive)
+    drives: tuple[str, ...] | None = None  # drive names or globs; None: the checkpoints' validation drives (or all)
     device: str = "auto"  # "auto" (CUDA when there is one), "cpu" or "cuda"
     precision: str = "fp32"  # of the scored and timed network: "fp32", "bf16" or "auto" (bevmod_model.runtime)
     compare_precisions: tuple[str, ...] | None = None  # also scored, for the IoU they cost; None: fp32 and bf16 where
@@ -82,6 +82,10 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "speed_batch_sizes", tuple(self.speed_batch_sizes))
+        if isinstance(self.drives, str):
+            object.__setattr__(self, "drives", (self.drives,))
+        elif self.drives is not None:
+            object.__setattr__(self, "drives", tuple(self.drives))
         if self.compare_precisions is not None:
             object.__setattr__(self, "compare_precisions", tuple(self.compare_precisions))
         if self.device not in DEVICES and not self.device.startswith("cuda:"):
@@ -110,6 +114,7 @@ class EvalConfig:
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["speed_batch_sizes"] = list(self.speed_batch_sizes)
+        data["drives"] = None if self.drives is None else list(self.drives)
         data["compare_precisions"] = None if self.compare_precisions is None else list(self.compare_precisions)
         return data
 

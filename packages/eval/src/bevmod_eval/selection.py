@@ -19,21 +19,22 @@ CLASS_SETS = ("vehicles", "all")
 
 
 def choose_samples(
-    labels: LabelsReader, flow: FlowCacheReader, evaluated: list[Evaluated], drives: str | None
+    labels: LabelsReader, flow: FlowCacheReader, evaluated: list[Evaluated], drives: tuple[str, ...] | None
 ) -> tuple[list[Sample], str]:
     """The frames scored, and a sentence saying how they were chosen.
 
-    With a ``drives`` glob, those drives (a note where a checkpoint trained on
-    one of them); without, the checkpoints' validation drives when they trained
-    on these labels (all the same ones, else refused), or every drive.
+    With ``drives`` (names or globs), those drives (a note where a checkpoint
+    trained on one of them); without, the checkpoints' validation drives when
+    they trained on these labels (all the same ones, else refused), or every drive.
     """
     samples = usable_samples(labels, flow)
     names = sorted({s.drive for s in samples})
     if drives is not None:
-        chosen = fnmatch.filter(names, drives)
-        if not chosen:
-            raise ConfigError(f"--drives {drives!r} matches no drive with samples ({', '.join(names)})")
-        selection = f"drives matching {drives!r}"
+        for pattern in drives:
+            if not fnmatch.filter(names, pattern):
+                raise ConfigError(f"--drives {pattern!r} matches no drive with samples ({', '.join(names)})")
+        chosen = [name for name in names if any(fnmatch.fnmatchcase(name, p) for p in drives)]
+        selection = f"drives matching {' or '.join(repr(p) for p in drives)}"
         for item in evaluated:
             if item.checkpoint.record.trained_on(labels.artifact_id):
                 overlap = sorted(set(chosen) & set(item.checkpoint.record.train_drives))

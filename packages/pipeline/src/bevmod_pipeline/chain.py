@@ -31,29 +31,44 @@ from bevmod_train import VARIANTS, preset, train
 CHAIN_FILE = "chain.json"
 
 
+TEST_SEED_OFFSET = 1000  # the test drives' seed is the chain's plus this: scenes no training or choice saw
+
+
 @dataclass(frozen=True)
 class ChainConfig:
-    """One run of the chain. The last ``val_drives`` drives are held out (the split is by drive, never by frame)."""
+    """One run of the chain: three sets of drives, split by drive, never by frame.
+
+    ``drives`` drives of ``seed``: the last ``val_drives`` of them are the
+    validation split (each run's best epoch and decision threshold are chosen
+    there), the others train. ``test_drives`` more drives, of another seed
+    (``seed + TEST_SEED_OFFSET``), are scored for the tables: no training and
+    no choice of settings ever saw them.
+    """
 
     drives: int = 4
     val_drives: int = 1
+    test_drives: int = 1
     frames: int = 40
     image_size: tuple[int, int] = (621, 188)  # half of KITTI's 1242x375: synthetic rendering is the slow part
     seed: int = 0
-    variants: tuple[str, ...] = ("flow", "front")  # bevmod_train variants, one training run each
+    variants: tuple[str, ...] = ("depth", "front")  # bevmod_train variants, one training run each
     preset: str = "tiny"  # bevmod_train preset: "tiny" (CPU minutes) or "paper" (the paper's settings, a GPU)
     epochs: int | None = None  # None: the preset's
+    patience: int | None = None  # None: the preset's
     batch_size: int | None = None  # None: the preset's
     flow_backend: str | None = None  # None: bevmod_flow's measured default
     device: str = "auto"
-    workers: int = 2  # processes for labelling and flow, data-loader workers for training
+    workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "variants", tuple(self.variants))
         object.__setattr__(self, "image_size", tuple(self.image_size))
-        if not 1 <= self.val_drives < self.drives:
-            raise ConfigError(f"need 1 <= validation drives < drives, got {self.val_drives} of {self.drives}")
+        if not 1 <= self.val_drives < self.drives or self.test_drives < 1:
+            raise ConfigError(
+                f"need 1 <= validation drives < drives and at least one test drive, got {self.val_drives} of "
+                f"{self.drives} and {self.test_drives}"
+            )
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown or not self.variants:
             raise ConfigError(f"unknown or no variants {unknown}", hint=f"variants: {', '.join(VARIANTS)}")
@@ -62,17 +77,23 @@ class ChainConfig:
         return dataclasses.asdict(self)
 
     @property
-    def held_out(self) -> tuple[str, ...]:
-        first = self.drives - self.val_drives + 1
-        return tuple(drive_name(n) for n in range(first, self.drives + 1))
+    def train(self) -> tuple[str, ...]:
+        return tuple(drive_name(n) for n in range(1, self.drives - self.val_drives + 1))
+
+    @property
+    def validation(self) -> tuple[str, ...]:
+        return tuple(drive_name(n) for n in range(self.drives - self.val_drives + 1, self.drives + 1))
+
+    @property
+    def test(self) -> tuple[str, ...]:
+        return tuple(drive_name(n) for n in range(self.drives + 1, self.drives + self.test_drives + 1))
 
 
 DEMO = ChainConfig()
-# The reproduction study: 18 minutes on 2 CPU cores (measured, README); scale it by configuration
-# (more drives and frames, image_size 1242x375, preset "paper") on a GPU.
 REPRODUCTION = ChainConfig(
     drives=16,
     val_drives=4,
+    test_drives=4,
     frames=50,
     seed=2021,
     variants=("flow", "rgb_prev", "front", "ipm"),
@@ -98,13 +119,21 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     steps: list[str] = []
     progress.start("chain", "chain", 4 + len(config.variants))
 
-    synth = SynthConfig(drives=config.drives, frames=config.frames, seed=config.seed, image_size=config.image_size,
-                        write_velodyne=False)  # fmt: skip
-    if all((kitti / DATE / drive_name(n) / GROUND_TRUTH).is_file() for n in range(1, config.drives + 1)):
-        steps.append(f"synth: kept {config.drives} drives in {kitti}")
+    synth_configs = [
+        SynthConfig(drives=config.drives, frames=config.frames, seed=config.seed, image_size=config.image_size),
+        SynthConfig(drives=config.test_drives, frames=config.frames, seed=config.seed + TEST_SEED_OFFSET,
+                    image_size=config.image_size, first_drive=config.drives + 1),
+    ]  # fmt: skip
+    all_drives = (*config.train, *config.validation, *config.test)
+    if all((kitti / DATE / name / GROUND_TRUTH).is_file() for name in all_drives):
+        steps.append(f"synth: kept {len(all_drives)} drives in {kitti}")
     else:
-        generate(kitti, synth, progress, overwrite=True)
-        steps.append(f"synth: wrote {config.drives} drives x {config.frames} frames at {synth.image_size} to {kitti}")
+        for synth in synth_configs:
+            generate(kitti, synth, progress, workers=max(1, config.workers))
+        steps.append(
+            f"synth: {config.drives} drives (seed {config.seed}) and {config.test_drives} test drives (seed "
+            f"{config.seed + TEST_SEED_OFFSET}) x {config.frames} frames at {config.image_size} in {kitti}"
+        )
     progress.advance("chain")
 
     if labels.is_file():
@@ -122,18 +151,22 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     steps.append(f"flow: {cached.computed} fields computed, {cached.reused} kept ({cached.backend}) in {flow}")
     progress.advance("chain")
 
+    split = out_dir / "split.json"
+    if not split.is_file():
+        with atomic_path(split) as tmp:
+            tmp.write_text(json.dumps({"train": list(config.train), "val": list(config.validation)}, indent=1))
     runs = {}
     for variant in config.variants:
         run_dir = out_dir / "runs" / variant
-        steps.append(_train_variant(labels, flow, run_dir, variant, config, progress))
+        steps.append(_train_variant(labels, flow, split, run_dir, variant, config, progress))
         runs[variant] = run_dir
         progress.advance("chain")
 
-    # Scored on the checkpoints' own validation drives: the held-out ones.
-    eval_config = EvalConfig(device=config.device, speed_iterations=config.speed_iterations)
+    # Scored on the test drives only: another seed, never trained or chosen on.
+    eval_config = EvalConfig(drives=config.test, device=config.device, speed_iterations=config.speed_iterations)
     report = evaluate([runs[v] / "best.pt" for v in config.variants], labels, flow, out_dir / "report", eval_config,
                       progress)  # fmt: skip
-    steps.append(f"eval: {report.meta.frames.evaluated} held-out frames, report in {out_dir / 'report'}")
+    steps.append(f"eval: {report.meta.frames.evaluated} frames of the test drives, report in {out_dir / 'report'}")
     progress.advance("chain")
     _write_index(out_dir, config, runs)
     return ChainResult(out_dir, labels, flow, runs, report, steps)
@@ -162,23 +195,23 @@ def _claim(out_dir: Path, config: ChainConfig) -> None:
 
 
 def _train_variant(
-    labels: Path, flow: Path, run_dir: Path, variant: str, config: ChainConfig, progress: Progress
+    labels: Path, flow: Path, split: Path, run_dir: Path, variant: str, config: ChainConfig, progress: Progress
 ) -> str:
-    overrides: dict[str, Any] = {"val_drives": config.held_out, "seed": config.seed, "device": config.device,
+    overrides: dict[str, Any] = {"split_file": str(split), "seed": config.seed, "device": config.device,
                                  "workers": config.workers}  # fmt: skip
-    if config.epochs is not None:
-        overrides["epochs"] = config.epochs
-    if config.batch_size is not None:
-        overrides["batch_size"] = config.batch_size
+    for name in ("epochs", "batch_size", "patience"):
+        if getattr(config, name) is not None:
+            overrides[name] = getattr(config, name)
     train_config = preset(config.preset, variant, **overrides)
     resume = (run_dir / "state.pt").is_file()
     if run_dir.exists() and not resume:
         shutil.rmtree(run_dir)  # stopped before its first epoch ended: nothing to keep
     summary = train(labels, flow, run_dir, train_config, progress, resume=resume)
     best = summary["best"] or {}
-    iou = best.get("val_moving_iou")
+    iou = best.get("val_moving_iou_at_threshold")
     return (f"train {variant}: {summary['status']}, {summary['epochs_done']} epochs"
-            + ("" if iou is None else f", best validation moving IoU {100 * iou:.1f} %") + f", in {run_dir}")  # fmt: skip
+            + ("" if iou is None else f", best validation moving IoU {100 * iou:.1f} % (epoch {best['epoch']})")
+            + f", in {run_dir}")  # fmt: skip
 
 
 INDEX = """# What is in this folder
@@ -190,11 +223,13 @@ Made by `bevmod` ({command}); the configuration is in `chain.json`.
 | `kitti/` | synthetic drives in the KITTI raw layout, with `ground_truth.json` per drive | `bevmod info kitti`, pykitti, any image viewer |
 | `labels.mcap` | frames, ego poses, 3D boxes (moving red, static blue), BEV and front-view labels | Foxglove (open the file), `bevmod info labels.mcap` |
 | `flow.h5` | optical flow of every frame with a predecessor | `bevmod info flow.h5`, h5py |
+| `split.json` | the training and validation drives (the test drives are in neither) | any JSON reader |
 {runs}| `report/report.md` | the comparison table, per-range and per-class scores, figures | any Markdown viewer |
 | `report/report.json` | every figure of the report, with its provenance | any JSON reader |
 | `report/predictions.mcap` | predicted BEV layers on the labels' timestamps | Foxglove, beside `labels.mcap` |
 
-Held-out (validation) drives: {held_out}.
+Training drives: {train}. Validation drives (best epoch, decision threshold): {validation}. Test drives (another
+seed; the report scores these only): {test}.
 """
 
 
@@ -205,6 +240,7 @@ def _write_index(out_dir: Path, config: ChainConfig, runs: dict[str, Path]) -> N
         for v in runs
     )
     command = "bevmod demo" if config == DEMO else "bevmod reproduce" if config == REPRODUCTION else "bevmod_pipeline"
-    text = INDEX.format(command=command, runs=rows, held_out=", ".join(config.held_out))
+    text = INDEX.format(command=command, runs=rows, train=", ".join(config.train),
+                        validation=", ".join(config.validation), test=", ".join(config.test))  # fmt: skip
     with atomic_path(out_dir / "INDEX.md") as tmp:
         tmp.write_text(text)
