@@ -192,7 +192,7 @@ class FlowCacheWriter:
         if not all_finite(half):
             raise ValueError(f"drive {drive} frame {frame}: the flow field holds NaN or infinity")  # a backend's bug
         self._file[drive]["flow"].id.write_direct_chunk((row, 0, 0, 0), half.tobytes(), 0)
-        self._crc[drive][row] = zlib.crc32(half)
+        self._crc[drive][row] = zlib.crc32(half.data)
         self._pending.append((drive, row))
         self._check()
 

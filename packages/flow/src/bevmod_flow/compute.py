@@ -15,7 +15,7 @@ import os
 import signal
 import threading
 from collections import deque
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Generator, Iterable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
@@ -41,7 +41,7 @@ class SegmentWorker:
         self.backend = config.make_backend()
         self.scale = config.scale
 
-    def run(self, segments: Sequence[Segment]) -> Iterator[Result]:
+    def run(self, segments: Sequence[Segment]) -> Generator[Result, None, None]:
         """The fields of each segment, in order."""
         frames = self._decoded(_frames_needed(segments))
         with contextlib.closing(frames):
@@ -62,7 +62,7 @@ class SegmentWorker:
         image = self.source.image(drive, frame)
         return (drive, frame), prepare_frame(self.backend, image, self.scale), (image.shape[1], image.shape[0])
 
-    def _decoded(self, keys: Iterable[tuple[str, int]]) -> Iterator[Frame]:
+    def _decoded(self, keys: Iterable[tuple[str, int]]) -> Generator[Frame, None, None]:
         """The frames of ``keys`` in order, decoded by one thread (the source is not shared) ``LOOKAHEAD`` ahead."""
         pending = iter(keys)
         decoder = ThreadPoolExecutor(1, thread_name_prefix="bevmod-decode")
@@ -122,7 +122,9 @@ def _run_segment(segment: Segment) -> Result:
         return next(results)
 
 
-def compute(open_source: SourceOpener, config: FlowConfig, segments: list[Segment], workers: int) -> Iterator[Result]:
+def compute(
+    open_source: SourceOpener, config: FlowConfig, segments: list[Segment], workers: int
+) -> Generator[Result, None, None]:
     """Fields of each segment, in the order they finish: in this process for one worker, else in a pool."""
     if not segments:
         return
