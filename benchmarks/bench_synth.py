@@ -9,8 +9,9 @@ so a figure includes the scene, the PNG encoding, the tracklets, the OXTS and
 the start of the worker processes. The rows of one setting run side by side in
 one invocation, so their ratio is the speed-up on this machine at this load.
 On a shared machine compare ratios, not seconds across invocations: the load
-average is printed beside each row, and at the start how many cores 1 and N
-busy processes get at that moment (the most a speed-up can be). CPU seconds
+average is printed beside each row, and at the start how much numpy work N
+processes get done side by side against 1 at that moment (the most a speed-up
+can be there). CPU seconds
 (the run and its workers) show what the workers cost beyond one process:
 their start-up. The per-part table times the steps of one frame alone, in
 this process (median CPU and wall seconds).
@@ -107,27 +108,34 @@ def whole_runs(
             print(f"{'':26s} speed-up with {most} processes: {ratio:.2f}x{of}", flush=True)
 
 
-def cores_available(processes: list[int], seconds: float = 2.0) -> str:
-    """How many cores N busy processes get right now: what a speed-up can be, on a shared machine."""
+def capacity(processes: list[int], seconds: float = 3.0) -> str:
+    """How much numpy work (texture noise) N processes get done side by side, against 1: the most a speed-up can be.
+
+    CPU seconds alone would not say it: two virtual CPUs may be two halves of one core, or shared with other
+    jobs, and then two busy processes each run slower.
+    """
     context = multiprocessing.get_context("spawn")
-    got = []
-    for n in sorted(set(processes)):
+    work = {}
+    for n in sorted({1, *processes}):
         results = context.Queue()
-        busy = [context.Process(target=_busy, args=(seconds, results)) for _ in range(n)]
+        busy = [context.Process(target=_noise_loop, args=(seconds, results)) for _ in range(n)]
         for process in busy:
             process.start()
-        cpu = sum(results.get() for _ in busy)
+        work[n] = sum(results.get() for _ in busy)
         for process in busy:
             process.join()
-        got.append(f"{n} busy process{'es' if n > 1 else ''} got {cpu / seconds:.2f} cores")
-    return ", ".join(got)
+    return ", ".join(f"{n} process{'es' if n > 1 else ''} {work[n] / work[1]:.2f}x" for n in sorted(work))
 
 
-def _busy(seconds: float, results: Any) -> None:
-    start, cpu = time.perf_counter(), time.process_time()
+def _noise_loop(seconds: float, results: Any) -> None:
+    from bevmod_synth.textures import noise
+
+    x = np.random.default_rng(0).uniform(-50, 50, (2, 100_000))
+    start, rounds = time.perf_counter(), 0
     while time.perf_counter() - start < seconds:
-        pass
-    results.put(time.process_time() - cpu)
+        noise(x[0], x[1], 0.6, 1)
+        rounds += 1
+    results.put(rounds / (time.perf_counter() - start))
 
 
 def _cpu_seconds() -> float:
@@ -192,7 +200,7 @@ def main() -> None:
     processes = [usable_cpus() if p == "all" else int(p) for p in args.processes.split(",")]
     print("machine:", machine())
     print("load average at the start:", load())
-    print("cores available now:", cores_available(processes))
+    print("work the machine does side by side now (numpy texture noise, against 1 process):", capacity(processes))
     if not args.no_parts:
         parts(args.frames, size, args.seed)
     whole_runs(args.drives, args.frames, size, args.seed, args.settings.split(","), processes, args.repeat)
