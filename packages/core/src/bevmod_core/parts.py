@@ -106,18 +106,19 @@ class PartsFolder:
     def write(self, name: str, needed_bytes: int | None = None) -> Iterator[Path]:
         """Yield a temporary path for part ``name``; when the block succeeds, record its checksum and rename it."""
         tmp = self.path(f".{name}.{os.getpid()}.partial")
-        try:
-            with output_errors(self.output, needed_bytes):
+        record_tmp = self.path(f".{name}{CHECKSUM_SUFFIX}.{os.getpid()}.partial")
+        # The clean-up inside the error mapping: the free space a full disk's line reports is without the temporary file.
+        with output_errors(self.output, needed_bytes):
+            try:
                 yield tmp
                 checksum = sha256_file(tmp)
-                record_tmp = self.path(f".{name}{CHECKSUM_SUFFIX}.{os.getpid()}.partial")
                 record_tmp.write_text(f"{checksum}  {name}\n")
-                os.replace(
-                    record_tmp, self.path(name + CHECKSUM_SUFFIX)
-                )  # the record first: a part is never unrecorded
+                # The record first: a part is never unrecorded.
+                os.replace(record_tmp, self.path(name + CHECKSUM_SUFFIX))
                 os.replace(tmp, self.path(name))
-        finally:
-            tmp.unlink(missing_ok=True)
+            finally:
+                tmp.unlink(missing_ok=True)
+                record_tmp.unlink(missing_ok=True)
 
     def remove(self) -> None:
         """Delete the folder once its parts are merged into the output."""
