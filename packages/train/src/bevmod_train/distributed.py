@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from bevmod_core.errors import ConfigError
+from bevmod_model.runtime import choose_device
 
 
 @dataclass(frozen=True)
@@ -30,9 +30,7 @@ def start(device: str) -> Processes:
     """Join the process group if launched by torchrun; pick this process's device."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank, local_rank = int(os.environ.get("RANK", "0")), int(os.environ.get("LOCAL_RANK", "0"))
-    use_cuda = device == "cuda" or (device == "auto" and torch.cuda.is_available())
-    if use_cuda and not torch.cuda.is_available():
-        raise ConfigError("device 'cuda' was asked for, but PyTorch sees no CUDA device")
+    use_cuda = choose_device(device).type == "cuda"  # the one device choice, refusing a missing GPU
     if use_cuda:
         torch.cuda.set_device(local_rank)
     chosen = torch.device("cuda", local_rank) if use_cuda else torch.device("cpu")
