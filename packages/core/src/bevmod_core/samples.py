@@ -9,7 +9,10 @@ scored on the same frames.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 from bevmod_core.errors import StaleArtifactError
 from bevmod_core.flowcache import FlowCacheReader
@@ -41,3 +44,22 @@ def usable_samples(labels: LabelsReader, flow: FlowCacheReader) -> list[Sample]:
         for k in labels.frames
         if k.has_image and has_image.get((k.drive, k.frame - 1), False) and flow.has(k.drive, k.frame)
     ]
+
+
+class SampleReaders:
+    """The labels and flow readers of a dataset, opened lazily in each process that reads (data-loader workers).
+
+    Datasets hold one and call ``readers()``; pickling it (to a worker) carries the paths only.
+    """
+
+    def __init__(self, labels_path: Path, flow_path: Path):
+        self.labels_path, self.flow_path = Path(labels_path), Path(flow_path)
+        self._open: tuple[int, LabelsReader, FlowCacheReader] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_open": None}
+
+    def __call__(self) -> tuple[LabelsReader, FlowCacheReader]:
+        if self._open is None or self._open[0] != os.getpid():
+            self._open = (os.getpid(), LabelsReader(self.labels_path), FlowCacheReader(self.flow_path))
+        return self._open[1], self._open[2]

@@ -11,7 +11,6 @@ the IoU that speed costs beside the figures.
 from __future__ import annotations
 
 import contextlib
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +27,7 @@ from bevmod_core.labels import LabelsReader
 from bevmod_core.metrics import Confusion, mean_defined
 from bevmod_core.predictions import PredictionsWriter
 from bevmod_core.progress import Progress
-from bevmod_core.samples import Sample
+from bevmod_core.samples import Sample, SampleReaders
 from bevmod_eval.checkpoints import Evaluated
 from bevmod_eval.figures import ShownFrame, choose_frames
 from bevmod_eval.metrics import BevMetrics
@@ -42,20 +41,11 @@ class EvalFrames(Dataset):
     """The network inputs of the scored frames for one model configuration; readers opened in each process."""
 
     def __init__(self, labels: LabelsReader, flow: FlowCacheReader, samples: list[Sample], config: ModelConfig):
-        self.labels_path, self.flow_path, self.samples, self.config = labels.path, flow.path, samples, config
+        self.readers, self.samples, self.config = SampleReaders(labels.path, flow.path), samples, config
         self.cameras = {d: labels.camera(d).P for d in {s.drive for s in samples}}
-        self._readers: tuple[int, LabelsReader, FlowCacheReader] | None = None
 
     def __len__(self) -> int:
         return len(self.samples)
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_readers": None}
-
-    def readers(self) -> tuple[LabelsReader, FlowCacheReader]:
-        if self._readers is None or self._readers[0] != os.getpid():
-            self._readers = (os.getpid(), LabelsReader(self.labels_path), FlowCacheReader(self.flow_path))
-        return self._readers[1], self._readers[2]
 
     def __getitem__(self, number: int) -> dict[str, torch.Tensor]:
         labels, flow = self.readers()

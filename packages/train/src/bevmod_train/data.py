@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import fnmatch
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -34,7 +32,7 @@ from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader
 from bevmod_core.progress import Progress
-from bevmod_core.samples import Sample
+from bevmod_core.samples import Sample, SampleReaders
 from bevmod_model.inputs import network_inputs
 from bevmod_train.config import TrainConfig
 from bevmod_train.transforms import flipped, jitter, photometric_factors
@@ -124,23 +122,14 @@ class _RawSamples(Dataset):
     """One sample read from the labels and the flow cache and made into the network's inputs (for `prepare`)."""
 
     def __init__(self, labels: LabelsReader, flow: FlowCacheReader, samples: list[Sample], config: TrainConfig):
-        self.labels_path, self.flow_path = labels.path, flow.path
+        self.readers = SampleReaders(labels.path, flow.path)
         self.samples, self.model = samples, config.model
         self.cameras: dict[str, CameraInfo] = {d: labels.camera(d) for d in {s.drive for s in samples}}
         self.classes = target_classes(config)
         self.resample = GridResampler(labels.grid, config.model.grid) if config.model.head == "bev" else None
-        self._readers: tuple[int, LabelsReader, FlowCacheReader] | None = None
 
     def __len__(self) -> int:
         return len(self.samples)
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_readers": None}  # each process opens its own
-
-    def readers(self) -> tuple[LabelsReader, FlowCacheReader]:
-        if self._readers is None or self._readers[0] != os.getpid():
-            self._readers = (os.getpid(), LabelsReader(self.labels_path), FlowCacheReader(self.flow_path))
-        return self._readers[1], self._readers[2]
 
     def __getitem__(self, number: int) -> dict[str, torch.Tensor]:
         labels, flow = self.readers()
