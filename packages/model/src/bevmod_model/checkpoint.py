@@ -65,10 +65,32 @@ def save_checkpoint(
         "state_dict": model.state_dict(),
         "record": (record or TrainingRecord()).to_dict(),
     }
+    return save_payload(path, payload)
+
+
+def save_payload(path: str | Path, payload: dict[str, Any]) -> Path:
+    """``torch.save`` of ``payload`` to ``path`` atomically; a full disk or a read-only place is one line.
+
+    torch.save through a file object, not a path: given a path, torch's own C++
+    writer reports a full disk as an errno-less RuntimeError, where Python's
+    file reports ENOSPC, which `atomic_path` turns into one line naming the
+    file and the space it needs.
+    """
     path = Path(path)
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
+    with atomic_path(path, needed_bytes=tensor_bytes(payload)) as tmp, open(tmp, "wb") as f:
+        torch.save(payload, f)
     return path
+
+
+def tensor_bytes(value: Any) -> int:
+    """The bytes of the tensors in ``value`` (nested dicts, lists, tuples): about what torch.save writes."""
+    if isinstance(value, torch.Tensor):
+        return value.untyped_storage().nbytes()
+    if isinstance(value, dict):
+        return sum(tensor_bytes(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return sum(tensor_bytes(v) for v in value)
+    return 0
 
 
 def load_checkpoint(

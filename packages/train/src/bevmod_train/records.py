@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from bevmod_core.atomic import atomic_path
+from bevmod_core.atomic import atomic_path, output_errors
 
 METRIC_COLUMNS = (
     "epoch",
@@ -70,6 +70,6 @@ class RunLog:
 
     def __call__(self, message: str) -> None:
         stamp = dt.datetime.now().isoformat(timespec="seconds")
-        with open(self.path, "a") as f:
+        with output_errors(self.path), open(self.path, "a") as f:  # a full disk: one line naming log.txt
             f.write(f"{stamp} {message}\n")
         self.show(message)

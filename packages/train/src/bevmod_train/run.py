@@ -9,10 +9,14 @@ The run folder::
     state.pt       everything --resume needs (bevmod_train.state)
     metrics.jsonl  one JSON object per epoch; metrics.csv the same as a table
     curves.png     loss and IoU per epoch
+    .lock          locked by the one `bevmod train` writing the folder
+
+What a rerun or --resume makes of a folder a run left part-way: `bevmod_train.folder`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 from collections.abc import Callable
@@ -25,28 +29,33 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Subset
 
 from bevmod_core.atomic import atomic_path
-from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
+from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import LabelsReader
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, sha256_file
 from bevmod_core.samples import check_pair, usable_samples
-from bevmod_model import OUTPUT_CHANNELS, ArtifactRef, BEVModNet, TrainingRecord, build_model, load_imagenet
+from bevmod_model import (
+    OUTPUT_CHANNELS,
+    ArtifactRef,
+    BEVModNet,
+    TrainingRecord,
+    build_model,
+    load_imagenet,
+)
 from bevmod_model.runtime import cpu_has_bf16
 from bevmod_model.views import DepthNet, LiftSplat
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
 from bevmod_train.data import FrameDataset, check_front_view_classes, prepare, split_drives, target_classes
+from bevmod_train.folder import ATTEMPT_FILES, RUN_FORMAT, epoch_of, lock, prior_run, read_run, remove_partials
 from bevmod_train.loop import Parts, fit
 from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
 from bevmod_train.records import RunLog, write_curves, write_metrics
 from bevmod_train.sampler import EpochSampler
 from bevmod_train.state import load_state, restore_random_states
-
-RUN_FORMAT = "bevmod.train-run/1"
-RESUMABLE_CHANGES = ("workers", "threads", "device")  # speed, not the computation (threads, device: its last bits)
 
 
 def train(
@@ -72,7 +81,7 @@ def train(
 
 def load_run_config(run_dir: str | Path) -> TrainConfig:
     """The configuration a run was started with (what ``--resume`` continues)."""
-    return TrainConfig.from_dict(_read_run(Path(run_dir))["config"])
+    return TrainConfig.from_dict(read_run(Path(run_dir))["config"])
 
 
 def _train(
@@ -87,9 +96,26 @@ def _train(
     check_pair(labels, flow)
     check_front_view_classes(labels, config)
     inputs = _inputs(labels, flow, config)
-    stored = _check_resume(run_dir, config, inputs) if resume else None
-    if not resume and processes.is_main:
-        _check_fresh(run_dir)
+    with contextlib.ExitStack() as stack:
+        if processes.is_main:  # one writer per run folder, from before its first file to the summary
+            stack.enter_context(lock(run_dir, resume))
+            remove_partials(run_dir)
+        stored, has_state = prior_run(run_dir, config, inputs, resume, processes.is_main)
+        return _run(labels, flow, run_dir, config, progress, processes, inputs, stored, has_state)
+
+
+def _run(
+    labels: LabelsReader,
+    flow: FlowCacheReader,
+    run_dir: Path,
+    config: TrainConfig,
+    progress: Progress,
+    processes: distributed.Processes,
+    inputs: dict[str, Any],
+    stored: dict[str, Any] | None,
+    has_state: bool,
+) -> dict[str, Any]:
+    """The run itself, its folder locked and checked: continued from state.pt, or started (again) from epoch 0."""
     train_set, val_set, split = _datasets(labels, flow, config, progress)
     fractions = tuple(stored["loss_weights_from"]) if stored else train_set.prepared.positive_fractions()
     weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
@@ -122,16 +148,21 @@ def _train(
         train_config=config.to_dict(),
         provenance=provenance,
     )
-    parts = _parts(config, processes, train_set, val_set, weights, run_dir, record, log, progress, resume)
+    parts = _parts(config, processes, train_set, val_set, weights, run_dir, record, log, progress, has_state)
 
     start_epoch = 0
-    if resume:
+    if has_state:
+        best_on_disk = epoch_of(run_dir / "best.pt")  # before the random states are restored: it builds a model
         start_epoch = _restore(parts, load_state(run_dir / "state.pt"))
         log(f"resumed {run_dir} after epoch {start_epoch} of {config.epochs}")
+        _forget_a_lost_best(parts, best_on_disk, start_epoch)
     elif processes.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        for name in ATTEMPT_FILES:  # of an attempt stopped before its first state.pt: this one rewrites them
+            (run_dir / name).unlink(missing_ok=True)
         with atomic_path(run_dir / "run.json") as tmp:
             tmp.write_text(json.dumps(run, indent=2))
+        if stored is not None:
+            log(f"restarted {run_dir} from epoch 0: the run had stopped before the training state of its first epoch")
         _log_setup(log, run, config, labels, processes)
 
     status = fit(parts, start_epoch)
@@ -251,6 +282,23 @@ def _restore(parts: Parts, state: dict[str, Any]) -> int:
     return int(state["epochs_done"])
 
 
+def _forget_a_lost_best(parts: Parts, best_on_disk: int | None, epochs_done: int) -> None:
+    """Make the state agree with best.pt when the run stopped between writing best.pt and state.pt.
+
+    The loop writes last.pt, best.pt, then state.pt, each atomically. A stop
+    between best.pt and state.pt leaves best.pt of the epoch this resume
+    redoes, the earlier best checkpoint overwritten: the redone epoch is then
+    taken as the best (as it was when first done), so best.pt is rewritten
+    from it and the summary names the epoch best.pt holds. On CPU the redone
+    epoch is bit-identical, and so is the run.
+    """
+    if best_on_disk == epochs_done + 1 and parts.best["epoch"] != best_on_disk:
+        parts.best = {"epoch": None, "val_moving_iou_at_threshold": None}
+        parts.log(
+            f"best.pt holds epoch {best_on_disk}, stopped before its state was saved: that epoch is redone as the best"
+        )
+
+
 def start_output_at_the_prior(net: BEVModNet, weights: ChannelWeights) -> None:
     """Set the bias of the network's last layer (the decoder's final transposed conv) to the loss's prior logits."""
     output_layer = net.decoder.stages[-1].up
@@ -259,49 +307,6 @@ def start_output_at_the_prior(net: BEVModNet, weights: ChannelWeights) -> None:
         raise RuntimeError(f"the model's output layer has no bias of {len(weights.channels)} channels to initialise")
     with torch.no_grad():
         bias.copy_(torch.tensor(weights.prior_logits()))
-
-
-def _read_run(run_dir: Path) -> dict[str, Any]:
-    path = run_dir / "run.json"
-    try:
-        run = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError("not a training run (no run.json)", run_dir) from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"run.json is not JSON ({exc})", run_dir) from None
-    if run.get("format") != RUN_FORMAT:
-        raise InputError(f"not a bevmod training run (format {run.get('format')!r}, expected {RUN_FORMAT!r})", path)
-    return run
-
-
-def _check_fresh(run_dir: Path) -> None:
-    if (run_dir / "run.json").exists():
-        raise ConfigError(
-            "the output folder already holds a run",
-            run_dir,
-            hint=f"continue it with --resume {run_dir}, or choose another --out",
-        )
-
-
-def _check_resume(run_dir: Path, config: TrainConfig, inputs: dict[str, Any]) -> dict[str, Any]:
-    run = _read_run(run_dir)
-    stored = TrainConfig.from_dict(run["config"])
-    kept = config.with_changes(**{name: getattr(stored, name) for name in RESUMABLE_CHANGES})
-    if kept != stored:
-        changed = [name for name in stored.to_dict() if kept.to_dict()[name] != stored.to_dict()[name]]
-        raise ConfigError(
-            f"a resumed run keeps its configuration; changed: {', '.join(changed)}",
-            run_dir,
-            hint=f"only {', '.join(RESUMABLE_CHANGES)} may change",
-        )
-    for name in ("labels", "flow"):
-        if run["inputs"][name]["artifact_id"] != inputs[name]["artifact_id"]:
-            raise StaleArtifactError(
-                f"the run was trained on {name} {run['inputs'][name]['artifact_id']} "
-                f"({run['inputs'][name]['path']}), not on this file ({inputs[name]['artifact_id']})",
-                inputs[name]["path"],
-            )
-    return run
 
 
 def _initialisation(config: TrainConfig) -> str:

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from bevmod_core.atomic import atomic_path
 from bevmod_core.errors import InputError
+from bevmod_model.checkpoint import save_payload
 
 FORMAT = "bevmod.train-state/1"
 
@@ -59,8 +59,8 @@ def restore_random_states(states: dict[str, Any]) -> None:
 
 
 def save_state(path: Path, state: dict[str, Any]) -> None:
-    with atomic_path(path) as tmp:
-        torch.save({"format": FORMAT, **state}, tmp)
+    """Atomically (a kill leaves the previous state.pt); a full disk is one line naming state.pt and its size."""
+    save_payload(path, {"format": FORMAT, **state})
 
 
 def load_state(path: Path) -> dict[str, Any]:
@@ -69,13 +69,18 @@ def load_state(path: Path) -> dict[str, Any]:
         raise InputError(
             "no training state to resume from",
             path,
-            hint="a run writes state.pt at the end of its first epoch; one stopped before has nothing to resume, "
-            "start it afresh in another folder",
+            hint="a run writes state.pt at the end of its first epoch; `bevmod train --resume` of a run stopped "
+            "before starts it from epoch 0",
         )
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError) as exc:
-        raise InputError(f"not a readable training state ({type(exc).__name__})", path) from None
+        raise InputError(
+            f"not a readable training state ({type(exc).__name__})",
+            path,
+            hint="state.pt is written whole or not at all, so it was damaged afterwards; restore it from a copy, "
+            "or train afresh in another folder",
+        ) from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise InputError(f"not a bevmod training state (expected format {FORMAT!r})", path)
     return state
