@@ -190,6 +190,40 @@ def reads(path: Path, verified: bool) -> float:
     return 1000 * (time.process_time() - began) / len(keys)
 
 
+def steps(labels: Path, config: FlowConfig, count: int = 30) -> list[tuple[str, float]]:
+    """CPU ms per frame of each step the stage does for a frame, one after the other in this thread."""
+    import hashlib
+    import zlib
+
+    from bevmod_core.flowcache import all_finite, to_float16
+    from bevmod_flow.backends import prepare_frame
+
+    backend = config.make_backend()
+    keys = _pairs(labels)[:count]
+    rows: list[tuple[str, float]] = []
+
+    def timed(name: str, work: Any) -> Any:
+        began = time.process_time()
+        out = [work(item) for item in items]
+        rows.append((name, 1000 * (time.process_time() - began) / len(items)))
+        return out
+
+    with LabelsReader(labels) as reader:
+        items = keys
+        rgb = timed("decode (labels MCAP payload, PNG, BGR to RGB)", lambda key: reader.image(*key))
+    items = rgb
+    grey = timed("grey, once per frame (`prepare`)", lambda image: prepare_frame(backend, image, config.scale))
+    items = list(zip([grey[0], *grey[:-1]], grey, strict=True))
+    fields = timed("DIS (the bare call)", lambda pair: backend(*pair))
+    items = fields
+    half = timed("float16", to_float16)
+    items = half
+    timed("finiteness check", all_finite)
+    timed("CRC-32", lambda h: zlib.crc32(h.data))
+    timed("SHA-256 of the part", lambda h: hashlib.sha256(h.data).digest())
+    return rows
+
+
 def compression_table(cache_path: Path, folder: Path) -> list[tuple[str, float, float, float, float]]:
     """(filters, MiB per frame, stored fraction, CPU ms per write, CPU ms per read) of the cache's fields."""
     with FlowCacheReader(cache_path) as cache:
@@ -281,6 +315,9 @@ def main() -> None:
             f" {1000 * merge_s / pairs:.1f} ms per frame, of which {1000 * (merging[-1] - merging[0]) / pairs:.1f} copying"
             f" (the rest: opening the labels, verifying the parts' SHA-256), {load()}"
         )
+
+        print("\nwhere a frame's CPU goes (one thread, in turn): " + "; ".join(
+            f"{name} {ms:.1f} ms" for name, ms in steps(labels, config)) + f", {load()}")  # fmt: skip
 
         cache = folder / "flow.h5"
         plain, checked = reads(cache, verified=False), reads(cache, verified=True)
