@@ -6,6 +6,8 @@ copy and see the same images; the true flow of every pair is the shift.
 
 from __future__ import annotations
 
+import os
+import signal
 from dataclasses import dataclass, field
 
 import cv2
@@ -57,3 +59,15 @@ def _texture(seed: int, width: int, height: int) -> np.ndarray:
     noise = np.random.default_rng(seed).uniform(0, 255, (height // 4, width // 4, 3)).astype(np.float32)
     smooth = cv2.GaussianBlur(cv2.resize(noise, (width, height), interpolation=cv2.INTER_CUBIC), (0, 0), 1.5)
     return np.clip(smooth, 0, 255).astype(np.uint8)
+
+
+@dataclass(frozen=True)
+class DyingTexture(SlidingTexture):
+    """A source whose process is killed (as by the system running out of memory) when it decodes ``die_at``."""
+
+    die_at: tuple[str, int] = ("2011_09_26_drive_0002_sync", 3)
+
+    def image(self, drive: str, frame: int) -> np.ndarray:
+        if (drive, frame) == self.die_at:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return super().image(drive, frame)

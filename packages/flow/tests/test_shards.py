@@ -7,7 +7,7 @@ from functools import partial
 from pathlib import Path
 
 import pytest
-from flow_frames import SlidingTexture
+from flow_frames import DyingTexture, SlidingTexture
 from test_stage import assert_same_cache, run
 
 from bevmod_core.errors import ConfigError, InputError
@@ -122,3 +122,14 @@ def test_the_parts_of_other_shards_are_left_alone(tmp_path: Path):
     run(out, source=SOURCE, shard=Shard(2, 2), config=FlowConfig(preset="fast"), force=True)
     after = sorted(p.name for p in (tmp_path / "flow.h5.parts").glob("part-*.h5"))
     assert set(before) <= set(after)
+
+
+def test_a_worker_killed_by_the_system_is_one_line_naming_its_drive_and_the_finished_parts_stay(tmp_path):
+    out = tmp_path / "flow.h5"
+    with pytest.raises(InputError) as caught:
+        run(out, source=DyingTexture, workers=2, segment_frames=2)
+    line = caught.value.one_line()
+    assert "a flow worker process died" in line and "rerun to resume" in line and "\n" not in line
+    assert "drive 2011_09_26_drive_000" in line and not out.exists()
+    summary = run(out)  # the same frames from a source that does not die: the finished parts are reused
+    assert summary.reused > 0

@@ -147,8 +147,8 @@ def compute(
             except BrokenProcessPool:
                 segment = futures[future]
                 raise InputError(
-                    f"a flow worker process died (killed by the system, out of memory?) while computing drive"
-                    f" {segment.drive} frames {segment.frames[0]}-{segment.frames[-1]}",
+                    f"a flow worker process died (killed by the system, out of memory?) with drive {segment.drive}"
+                    f" frames {segment.frames[0]}-{segment.frames[-1]} among the work in flight",
                     hint="the finished parts are kept: rerun to resume, with fewer --workers if memory is short",
                 ) from None
     finally:
