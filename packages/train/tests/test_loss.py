@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from bevmod_train.loss import ChannelWeights, WeightedBCE
+from bevmod_train.loss import ChannelWeights, WeightedBCE, soft_dice_loss
 from bevmod_train.metrics import IoUCounter
 
 
@@ -44,3 +44,13 @@ def test_iou_counter_sums_over_batches_and_leaves_an_empty_channel_undefined():
     assert counter.loss() == pytest.approx(1.0)
     # Every threshold from 0.01 to 0.99 gives the same 1/3 (the third cell's logit is below them all): the lowest wins.
     assert counter.score_histogram(0).best_threshold() == (0.01, pytest.approx(1 / 3))
+
+
+def test_soft_dice_is_zero_for_a_perfect_prediction_and_counts_the_whole_batch():
+    target = torch.zeros(2, 2, 4, 4)
+    target[0, 0, 1, 1] = 1  # one moving cell in the batch, no static one
+    perfect = torch.where(target > 0, 30.0, -30.0)
+    assert soft_dice_loss(perfect, target).item() == pytest.approx(0.0, abs=1e-6)
+    nothing = torch.full_like(target, -30.0)
+    # moving: 1 - (0 + 1) / (1 + 1) = 0.5 with the smoothing term 1; static: nothing there, nothing said: 0
+    assert soft_dice_loss(nothing, target).item() == pytest.approx(0.25, abs=1e-6)

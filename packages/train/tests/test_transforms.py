@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD, rgb_tensor
 from bevmod_train.transforms import (
@@ -13,6 +14,7 @@ from bevmod_train.transforms import (
     flip_flow,
     flipped_projection,
     jitter,
+    zoomed,
 )
 
 # KITTI's camera-2 intrinsics at the real sample's 497x150 (principal point off the image centre, 248).
@@ -90,3 +92,34 @@ def test_jitter():
         3, 1, 1
     )
     torch.testing.assert_close(grey.max(dim=0).values, grey.min(dim=0).values)
+
+
+def test_zoom_scales_about_the_principal_point_and_tells_the_camera():
+    """A world point projects with the zoomed P exactly where the zoomed image shows it; flow grows, depth stays."""
+    P = np.array([[100.0, 0.0, 40.0, 0.5], [0.0, 100.0, 20.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    X = np.array([1.2, 0.6, 10.0, 1.0])  # a point 10 m ahead
+    u, v = (P @ X)[:2] / (P @ X)[2]  # (52.05, 26.0)
+    rgb, flow, depth = torch.zeros(3, 48, 96), torch.zeros(2, 48, 96), torch.zeros(48, 96)
+    col, row = round(u), round(v)
+    rgb[:, row, col], flow[:, row, col], depth[row, col] = 1.0, torch.tensor([0.05, -0.01]), 10.0
+    target = torch.zeros(2, 10, 10, dtype=torch.bool)
+    item = {"rgb": rgb, "motion": flow, "depth": depth, "target": target, "P": torch.from_numpy(P).float()}
+    out = zoomed(item, 1.2, bev_target=True, motion="flow")
+    P2 = out["P"].double().numpy()
+    u2, v2 = (P2 @ X)[:2] / (P2 @ X)[2]
+    assert (u2, v2) == pytest.approx((40 + 1.2 * (u - 40), 20 + 1.2 * (v - 20)))  # about (cx, cy)
+    brightest = np.unravel_index(out["rgb"][0].argmax().item(), (48, 96))
+    assert abs(brightest[0] - (20 + 1.2 * (row - 20))) <= 1 and abs(brightest[1] - (40 + 1.2 * (col - 40))) <= 1
+    r, c = np.nonzero(out["depth"].numpy())
+    assert set(out["depth"][r, c].tolist()) == {10.0}  # camera z does not change with the focal length
+    peak = out["motion"][:, brightest[0], brightest[1]]
+    assert peak[0] > 0 and peak[0] / out["rgb"][0].max() == pytest.approx(1.2 * 0.05, rel=1e-2)  # flow x 1.2
+    assert torch.equal(out["target"], target)  # the world did not move: the BEV target stays
+
+
+def test_zoom_is_refused_for_a_view_transform_that_does_not_take_the_camera():
+    from bevmod_train import preset
+
+    with pytest.raises(ConfigError, match="does not take it"):
+        preset("tiny", "flow", zoom=0.1)
+    assert preset("tiny", "depth", zoom=0.1).zoom == 0.1

@@ -65,6 +65,7 @@ class TrainConfig:
     # (CPUs with AMX or AVX512-BF16, CUDA GPUs with bf16), fp16 with loss scaling on older GPUs, fp32 elsewhere.
     precision: str = "auto"
     depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
+    dice_weight: float = 0.0  # weight of a soft-Dice loss on the BEV output beside the BCE
     patience: int = 0  # stop after this many epochs without a better validation moving IoU; 0: never
     classes: str = "vehicles"  # "vehicles" (Car, Van, Truck; the paper's choice) or "all" labelled classes
     val_drives: tuple[
@@ -73,6 +74,7 @@ class TrainConfig:
     split_file: str | None = None  # JSON {"train": [...], "val": [...]} of drive names or globs
     flip_probability: float = 0.5  # horizontal flip about the principal point (see README, "Augmentation")
     jitter: float = 0.2  # photometric: brightness, contrast and saturation factors in [1 - jitter, 1 + jitter]
+    zoom: float = 0.0  # focal length times a factor in [1 - zoom, 1 + zoom], P told (views "ipm", "lift" only)
     seed: int = 0
     workers: int = 2  # data-loader worker processes per training process; changes speed, not results
     threads: int = 0  # CPU only: torch's intra-op threads per process; 0 = the usable CPUs left over by the workers
@@ -106,10 +108,19 @@ class TrainConfig:
                 f"need epochs >= 1, batch size >= 1, workers, threads, seed and patience >= 0; got {self.epochs}, "
                 f"{self.batch_size}, {self.workers}, {self.threads}, {self.seed}, {self.patience}"
             )
+        if self.dice_weight < 0:
+            raise ConfigError(f"dice weight must be >= 0, got {self.dice_weight}")
         if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip_norm >= 0 and 0 <= self.min_lr_factor <= 1):
             raise ConfigError(
                 f"need lr > 0, weight decay >= 0, grad clip >= 0, 0 <= min lr factor <= 1; got {self.lr}, "
                 f"{self.weight_decay}, {self.grad_clip_norm}, {self.min_lr_factor}"
+            )
+        if not 0 <= self.zoom < 0.5:
+            raise ConfigError(f"zoom must be in [0, 0.5), got {self.zoom}")
+        if self.zoom and self.model.view_transform not in ("ipm", "lift"):
+            raise ConfigError(
+                f"zoom changes the camera, and view transform {self.model.view_transform!r} does not take it",
+                hint="zoom the variants whose view transform uses P (ipm, lift, depth), or set zoom 0",
             )
         if not (0 <= self.flip_probability <= 1 and 0 <= self.jitter < 1 and self.warmup_epochs >= 0):
             raise ConfigError(

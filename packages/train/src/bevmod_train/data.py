@@ -35,7 +35,7 @@ from bevmod_core.progress import Progress
 from bevmod_core.samples import Sample, SampleReaders
 from bevmod_model.inputs import network_inputs
 from bevmod_train.config import TrainConfig
-from bevmod_train.transforms import flipped, jitter, photometric_factors
+from bevmod_train.transforms import flipped, jitter, photometric_factors, zoomed
 
 
 def split_drives(drives: list[str], config: TrainConfig) -> tuple[list[str], list[str]]:
@@ -233,6 +233,9 @@ class FrameDataset(Dataset):
         rng = np.random.default_rng([self.config.seed, epoch, number]) if self.augment else None
         if rng is not None and rng.random() < self.config.flip_probability:
             item = flipped(item, model.head == "bev", model.motion)
+        if rng is not None and self.config.zoom > 0:
+            item = zoomed(item, float(rng.uniform(1 - self.config.zoom, 1 + self.config.zoom)), model.head == "bev",
+                          model.motion)  # fmt: skip
         if rng is not None and self.config.jitter > 0:
             factors = photometric_factors(rng, self.config.jitter)
             item["rgb"] = jitter(item["rgb"], factors)

@@ -19,7 +19,7 @@ from bevmod_core.progress import Progress
 from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
-from bevmod_train.loss import DepthLoss, WeightedBCE
+from bevmod_train.loss import DepthLoss, WeightedBCE, soft_dice_loss
 from bevmod_train.metrics import IoUCounter
 from bevmod_train.progress import show_status
 from bevmod_train.records import write_metrics
@@ -67,6 +67,8 @@ def fit(p: Parts, start_epoch: int) -> str:
             with autocast(device, p.amp_dtype):
                 logits, depth_logits = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_depth=True)
                 loss = p.criterion(logits, batch["target"])
+                if p.config.dice_weight > 0:
+                    loss = loss + p.config.dice_weight * soft_dice_loss(logits, batch["target"])
                 if p.depth_loss is not None and depth_logits is not None:
                     loss = loss + p.config.depth_weight * p.depth_loss(depth_logits, batch["depth"])
             # Every process sees the mean loss, so all stop together on a non-finite one, before backward.

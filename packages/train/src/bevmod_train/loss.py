@@ -117,3 +117,16 @@ class DepthLoss(torch.nn.Module):
         soft.scatter_add_(1, (lower + 1).unsqueeze(1), upper_share)
         cross_entropy = -(soft * F.log_softmax(logits.float(), dim=1)).sum(dim=1)
         return cross_entropy[valid].mean()
+
+
+def soft_dice_loss(logits: torch.Tensor, target: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
+    """1 - the soft Dice coefficient of each channel over the whole batch, averaged over channels.
+
+    A differentiable stand-in for the IoU the runs are judged by (Milletari et al., V-Net, 2016): it counts
+    every positive cell of the batch together, so a rare class is neither drowned nor over-predicted.
+    """
+    prob = torch.sigmoid(logits.float())
+    dims = (0, 2, 3)
+    overlap = (prob * target).sum(dim=dims)
+    total = prob.sum(dim=dims) + target.sum(dim=dims)
+    return (1 - (2 * overlap + eps) / (total + eps)).mean()

@@ -13,6 +13,14 @@ column-wise about x = 0, and flow mirrors with u negated. The few columns the
 shift brings in from outside the frame are black, with zero flow. The grid
 must be symmetric about x = 0 (`TrainConfig` checks it).
 
+Zoom (for the view transforms that take the camera, ``ipm`` and ``lift``):
+the image is scaled by s about the principal point, ``u' = s (u - cx) + cx``,
+as a camera of focal length s f would see the same world, and P becomes
+``A P`` with that same A; flow scales by s, depth (camera z) and the BEV
+target stay as they are. The network is told the new camera, so the
+camera-to-BEV relation stays true; the learned view transform, which does not
+take the camera, cannot be zoomed (`TrainConfig` refuses it).
+
 Photometric jitter changes brightness, contrast and saturation of the
 network's input (at the input size), the same factors for the frame and its
 predecessor, and never the geometry.
@@ -75,6 +83,39 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
         out["target"] = torch.from_numpy(np.stack(mirrored))
     out["P"] = torch.from_numpy(flipped_projection(P).astype(np.float32))
     return out
+
+
+def zoomed(item: dict[str, torch.Tensor], scale: float, bev_target: bool, motion: str) -> dict[str, torch.Tensor]:
+    """A sample at the input size seen with ``scale`` times the focal length, about the principal point.
+
+    Images and flow bilinear (flow values times ``scale``: its displacements grow with the image), depth and an
+    image-plane target nearest; what the zoom brings in from beyond the frame is 0 (mean colour, no flow, no
+    return). P becomes ``A P``.
+    """
+    P = item["P"].double().numpy()
+    cx, cy = float(P[0, 2] / P[2, 2]), float(P[1, 2] / P[2, 2])
+    A = np.array([[scale, 0.0, (1 - scale) * cx], [0.0, scale, (1 - scale) * cy], [0.0, 0.0, 1.0]])
+    out = dict(item)
+    out["rgb"] = _warp_channels(item["rgb"], A)
+    if "motion" in item:
+        out["motion"] = _warp_channels(item["motion"], A) * (scale if motion == "flow" else 1.0)
+    out["depth"] = torch.from_numpy(_warp(item["depth"].numpy(), A, nearest=True))
+    if not bev_target:
+        out["target"] = torch.from_numpy(
+            np.stack([_warp(t.numpy().view(np.uint8), A, nearest=True) > 0 for t in item["target"]])
+        )
+    out["P"] = torch.from_numpy((A @ P).astype(np.float32))
+    return out
+
+
+def _warp(array: np.ndarray, A: np.ndarray, nearest: bool = False) -> np.ndarray:
+    height, width = array.shape[:2]
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpAffine(array, A[:2], (width, height), flags=flags, borderValue=0).reshape(array.shape)
+
+
+def _warp_channels(x: torch.Tensor, A: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(_warp(x.permute(1, 2, 0).numpy(), A)).permute(2, 0, 1).contiguous()
 
 
 def _flip_channels(x: torch.Tensor, cx: float) -> torch.Tensor:
