@@ -202,20 +202,20 @@ def evaluate(
             for item in evaluated
         }
         meta = _meta(labels, flow, evaluated, samples, selection, grid, classes, metrics, device, config, provenance)
-    report = Report(
-        meta=meta,
-        comparison=[_comparison_row(item, results[item.name]) for item in evaluated],
-        checkpoints=results,
-        figures=figures,
-        paper=PAPER,
-        files=Files(
-            "report.json",
-            "report.md",
-            "predictions.mcap" if config.predictions else None,
-            {item.name: bev_topic(item.name) for item in evaluated},
-        ),
-    )
-    write_report(out_dir, report)
+        report = Report(
+            meta=meta,
+            comparison=[_comparison_row(item, results[item.name]) for item in evaluated],
+            checkpoints=results,
+            figures=figures,
+            paper=PAPER,
+            files=Files(
+                "report.json",
+                "report.md",
+                "predictions.mcap" if config.predictions else None,
+                {item.name: bev_topic(item.name) for item in evaluated},
+            ),
+        )
+        write_report(out_dir, report)  # still under the lock: a second eval cannot start between figures and report
     return report
 
 

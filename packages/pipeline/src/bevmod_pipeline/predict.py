@@ -97,14 +97,19 @@ def predict(
     truth_layers = _truth_layers(source, checkpoint)
     writable_folder(out_dir)
     counts = {"drives": 0, "frames": 0, "skipped": 0, "objects": 0}
+    # Both files are on one disk: a full one is reported with the space the whole output needs.
+    frames_total = sum(total for _, _, total in _drives(source, drives))
+    needed = frames_total * _bytes_per_frame(config.grid.rows * config.grid.cols)
     started = time.perf_counter()
     with (
         exclusive_lock(out_dir / ".lock", "predict", out_dir),
-        atomic_path(out_dir / "predictions.mcap") as mcap_tmp,
-        atomic_path(out_dir / "objects.jsonl") as objects_tmp,
+        atomic_path(out_dir / "predictions.mcap", needed) as mcap_tmp,
+        atomic_path(out_dir / "objects.jsonl", needed) as objects_tmp,
         PredictionsWriter(mcap_tmp, config.grid, provenance) as writer,
         open(objects_tmp, "w") as objects_file,
     ):
+        for name in ("predictions.mcap", "objects.jsonl"):  # an earlier pair goes: never one file of each run
+            (out_dir / name).unlink(missing_ok=True)
         for drive, frames, total in _drives(source, drives):
             counts["drives"] += 1
             progress.start(drive, drive, total)
@@ -135,10 +140,20 @@ def predict(
                 objects_file.write(json.dumps(record) + "\n")
                 counts["frames"] += 1
                 counts["objects"] += len(detections)
-    if counts["frames"] == 0:
-        raise InputError("no frame could be predicted (each needs an image and, with motion input, its predecessor)",
-                         source)  # fmt: skip
+        if counts["frames"] == 0:  # inside the block: the empty files are not renamed into place
+            raise InputError("no frame could be predicted (each needs an image and, with motion input, its "
+                             "predecessor)", source)  # fmt: skip
     return PredictSummary(out_dir, seconds=time.perf_counter() - started, device=str(predictor.device), **counts)
+
+
+def _bytes_per_frame(cells: int) -> int:
+    """About what one frame adds to predictions.mcap and objects.jsonl, for a full disk's error line.
+
+    1.25 bytes per BEV cell was measured on an untrained model's noisy
+    probabilities with the labels' image beside them (a trained model's
+    compress better), and some 400 bytes for the frame's line of objects.
+    """
+    return int(1.25 * cells) + 400
 
 
 def _flow_config(checkpoint: Checkpoint, progress: Progress) -> FlowConfig | None:
