@@ -1,7 +1,8 @@
 """`describe(path)`: what a KITTI raw root, a drive, or a bevmod artifact holds, as plain data.
 
 Artifacts are recognised by suffix: ``.mcap`` (labels, predictions), ``.h5``
-(flow cache), ``.pt`` (checkpoints, read with ``weights_only=True``).
+(flow cache), ``.pt`` (checkpoints, read with ``weights_only=True``); a folder
+holding ``run.json`` is a training run.
 bevmod's own metadata is JSON: an MCAP metadata record's ``json`` value, an
 HDF5 attribute ``provenance``.
 """
@@ -38,6 +39,8 @@ def _describe(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise InputError("does not exist", path)
     if path.is_dir():
+        if (path / "run.json").is_file():
+            return describe_run(path)
         if DRIVE_DIR.match(path.name):
             return {"kitti_drive": str(path), **describe_drive(KittiDrive.from_path(path))}
         drives = find_drives(path)
@@ -139,15 +142,66 @@ def describe_checkpoint(path: Path) -> dict[str, Any]:
     except ImportError:
         raise InputError("reading a checkpoint needs torch (pip install packages/model)", path) from None
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)  # read what is asked
     except Exception as exc:  # torch raises many kinds for a bad file; all mean "not a checkpoint"
         raise InputError(f"not a readable checkpoint ({type(exc).__name__})", path) from None
     if not isinstance(checkpoint, dict):
         raise InputError("not a bevmod checkpoint (not a dict)", path)
     info: dict[str, Any] = {"checkpoint": str(path)}
     for key, value in checkpoint.items():
-        if isinstance(value, dict) and value and all(hasattr(v, "shape") for v in value.values()):
-            info[key] = f"{len(value)} tensors, {sum(v.numel() for v in value.values()):,} values"
+        tensors = _tensors(value)
+        if tensors:  # weights, optimiser moments, random states: their size, not their values
+            info[key] = f"{len(tensors)} tensors, {sum(t.numel() for t in tensors):,} values"
         elif not hasattr(value, "shape"):
             info[key] = value
+    return info
+
+
+def _tensors(value: Any) -> list[Any]:
+    """The tensors anywhere inside ``value`` (nested dicts and lists)."""
+    if hasattr(value, "shape") and hasattr(value, "numel"):
+        return [value]
+    if isinstance(value, dict):
+        return [t for v in value.values() for t in _tensors(v)]
+    if isinstance(value, (list, tuple)):
+        return [t for v in value for t in _tensors(v)]
+    return []
+
+
+RUN_FILES = ("run.json", "log.txt", "last.pt", "best.pt", "state.pt", "metrics.jsonl", "metrics.csv", "curves.png")
+
+
+def describe_run(path: Path) -> dict[str, Any]:
+    """A `bevmod train` run folder: what it trains, how far it got, and what a rerun or --resume makes of it."""
+    metrics, state = path / "metrics.jsonl", path / "state.pt"
+    try:
+        run = json.loads((path / "run.json").read_text())
+        config, inputs = dict(run["config"]), dict(run.get("inputs") or {})
+        rows = [json.loads(line) for line in metrics.read_text().splitlines()] if metrics.is_file() else []
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(
+            f"not a readable training run: run.json or metrics.jsonl ({type(exc).__name__})", path
+        ) from None
+    epochs = config.get("epochs")
+    if not state.is_file():
+        done, status = 0, "stopped before its first epoch was saved: the same command, or --resume, starts it again"
+    else:  # state.pt is what --resume continues from (metrics.jsonl is written just after it)
+        done = describe_checkpoint(state).get("epochs_done")
+        status = "finished" if done == epochs else f"stopped after epoch {done} of {epochs}: --resume continues it"
+    info: dict[str, Any] = {
+        "training_run": str(path),
+        "format": run.get("format"),
+        "preset": config.get("preset"),
+        "variant": config.get("variant"),
+        "epochs": epochs,
+        "epochs_done": done,
+        "status": status,
+        "samples": run.get("samples"),
+        "split": run.get("split"),
+        "inputs": {name: ref.get("path") if isinstance(ref, dict) else ref for name, ref in inputs.items()},
+        "files": [name for name in RUN_FILES if (path / name).is_file()],
+    }
+    if rows:
+        last = rows[-1]
+        info["last_epoch"] = {k: last[k] for k in ("train_loss", "val_loss", "val_moving_iou") if k in last}
     return info
