@@ -126,6 +126,7 @@ def test_config_survives_json_and_lists_become_tuples():
         {"camera_height": 0.0},
         {"decoder_widths": (8, 8)},
         {"lift_depth_bins": 1},
+        {"lift_pooling": "max"},
     ],
 )
 def test_invalid_configs_are_config_errors(changes):
@@ -190,3 +191,20 @@ def test_the_column_splat_equals_the_pixel_splat_where_rows_do_not_move_a_point(
     assert by_columns.shape == (2, 3, grid.rows, grid.cols) and by_pixels.sum() > 1
     torch.testing.assert_close(by_columns, by_pixels, rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(lift.splat(features, depth_probs, P, grid), by_columns)
+
+
+def test_mean_pooling_divides_a_cell_by_one_plus_its_depth_probability():
+    grid = bev_grid_at_stride(BEVGrid(), 8)
+    summing = LiftSplat([grid] * 5, (1,) * 5, 1.65, 0.0, bins=8, pooling="sum")
+    averaging = LiftSplat([grid] * 5, (1,) * 5, 1.65, 0.0, bins=8, pooling="mean")
+    h, w = 47, 156
+    features = torch.zeros(1, 1, h, w)
+    depth_probs = torch.zeros(1, 8, h, w)
+    features[0, 0, 40, 70], features[0, 0, 41, 70] = 2.0, 4.0  # two pixels of one column, same depth bin: one cell
+    depth_probs[0, 3, 40, 70], depth_probs[0, 3, 41, 70] = 1.0, 0.5
+    P = projection_at_stride(torch.from_numpy(KITTI_P).float()[None], 8)
+    summed, pooled = summing.pool(features, depth_probs, P, grid), averaging.pool(features, depth_probs, P, grid)
+    (cell,) = torch.nonzero(summed[0, 0]).tolist()
+    assert summed[0, 0, cell[0], cell[1]].item() == pytest.approx(2.0 * 1.0 + 4.0 * 0.5)
+    assert pooled[0, 0, cell[0], cell[1]].item() == pytest.approx((2.0 + 2.0) / (1 + 1.5))
+    assert torch.count_nonzero(pooled) == 1

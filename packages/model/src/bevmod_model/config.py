@@ -14,6 +14,7 @@ MOTION_CHANNELS = {"flow": 2, "rgb_prev": 3, "none": 0}
 HEADS = ("bev", "front")
 VIEW_TRANSFORMS = ("learned", "ipm", "lift", "none")
 OUTPUT_CHANNELS = ("moving", "static")  # two independent logits, for the paper's weighted binary cross-entropy
+LIFT_POOLINGS = ("sum", "mean")
 STRIDES = (2, 4, 8, 16, 32)  # of the encoder's five feature maps, the decoder's skips
 
 
@@ -31,6 +32,9 @@ class ModelConfig:
     encoder_width: int = 64  # ResNet18's widths are w, w, 2w, 4w, 8w; ImageNet weights need torchvision's 64
     decoder_widths: tuple[int, int, int, int, int] = (256, 128, 64, 32, 16)  # of the conv before each upsampling
     lift_depth_bins: int = 32  # lift: depth bins along each pixel's ray
+    # lift: "sum" of the features splatted into a cell (lift-splat's), or "mean", the sum over 1 + the cell's
+    # total depth probability, so that a far cell, which few pixels reach, speaks as loudly as a near one
+    lift_pooling: str = "sum"
 
     def __post_init__(self) -> None:
         # Lists from JSON or YAML become tuples, so that equal configurations compare equal.
@@ -57,6 +61,8 @@ class ModelConfig:
                 f"encoder width {self.encoder_width}, decoder widths {self.decoder_widths}: "
                 "need an encoder width of at least 1 and five decoder widths of at least 1"
             )
+        if self.lift_pooling not in LIFT_POOLINGS:
+            raise ConfigError(f"lift pooling {self.lift_pooling!r} is not one of {', '.join(LIFT_POOLINGS)}")
         if self.lift_depth_bins < 2:
             raise ConfigError(f"lift depth bins {self.lift_depth_bins} must be at least 2")
 

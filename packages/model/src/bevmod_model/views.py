@@ -136,9 +136,17 @@ class LiftSplat(nn.Module):
     nowhere. ``forward`` also returns the depth logits, for supervision.
     """
 
-    def __init__(self, grids: list[BEVGrid], widths: tuple[int, ...], camera_height: float, pitch: float, bins: int):
+    def __init__(
+        self,
+        grids: list[BEVGrid],
+        widths: tuple[int, ...],
+        camera_height: float,
+        pitch: float,
+        bins: int,
+        pooling: str = "sum",
+    ):
         super().__init__()
-        self.grids, self.pitch = grids, pitch
+        self.grids, self.pitch, self.pooling = grids, pitch, pooling
         self.depth_net = DepthNet(widths, bins)
         self.depths: Tensor
         self.register_buffer("depths", depth_bin_centres(grids[0], camera_height, bins), persistent=False)
@@ -146,10 +154,18 @@ class LiftSplat(nn.Module):
     def forward(self, maps: list[Tensor], P: Tensor) -> tuple[list[Tensor], Tensor]:
         logits = self.depth_net(maps)
         bev = [
-            self.splat(m, resize_to(logits, m.shape[-2:]).softmax(dim=1), projection_at_stride(P, stride), grid)
+            self.pool(m, resize_to(logits, m.shape[-2:]).softmax(dim=1), projection_at_stride(P, stride), grid)
             for m, stride, grid in zip(maps, STRIDES, self.grids, strict=True)
         ]
         return bev, logits
+
+    def pool(self, features: Tensor, depth_probs: Tensor, P: Tensor, grid: BEVGrid) -> Tensor:
+        """The splat of one map, summed, or (pooling "mean") divided by 1 + each cell's total depth probability."""
+        if self.pooling == "sum":
+            return self.splat(features, depth_probs, P, grid)
+        ones = features.new_ones(features.shape[0], 1, *features.shape[2:])
+        splatted = self.splat(torch.cat([features, ones], dim=1), depth_probs, P, grid)
+        return splatted[:, :-1] / (1.0 + splatted[:, -1:])
 
     def splat(self, features: Tensor, depth_probs: Tensor, P: Tensor, grid: BEVGrid) -> Tensor:
         """Sum ``features`` (B, C, h, w) weighted by ``depth_probs`` (B, D, h, w) into (B, C, rows, cols)."""
@@ -231,4 +247,4 @@ def make_view_transform(config: ModelConfig, widths: tuple[int, ...]) -> nn.Modu
         return ResampleToBEV(grids)
     if config.view_transform == "ipm":
         return FlatGroundIPM(grids, config.camera_height, config.pitch)
-    return LiftSplat(grids, widths, config.camera_height, config.pitch, config.lift_depth_bins)
+    return LiftSplat(grids, widths, config.camera_height, config.pitch, config.lift_depth_bins, config.lift_pooling)
