@@ -86,9 +86,9 @@ def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod):
         (["flow", str(not_mcap), "--out", str(out)], "not a readable MCAP file"),
         (["flow", str(labels), "--out", str(blocker / "flow.h5")], "is an existing file, not a folder"),
         (["flow", str(labels), "--out", str(tmp_path)], "output path is a folder"),
-        (["flow", str(labels), "--out", str(out), "--workers", "-2"], "workers must be a positive number"),
-        (["flow", str(labels), "--out", str(out), "--shard", "3/2"], "K must be between 1 and N"),
-        (["flow", str(labels), "--out", str(out), "--shard", "half"], "is not K/N"),
+        (["flow", str(labels), "--out", str(out), "--workers", "-2"], "workers must be a whole number >= 1, got -2"),
+        (["flow", str(labels), "--out", str(out), "--shard", "3/2"], "shard 3/2: need 1 <= K <= N"),
+        (["flow", str(labels), "--out", str(out), "--shard", "half"], "--shard 'half' is not K/N"),
         (["flow", str(labels), "--out", str(out), "--shard", "1/2", "--merge"], "not both"),
     ]
     for args, message in cases:

@@ -21,24 +21,13 @@ DRIVES = {f"2011_09_26_drive_{i:04d}_sync": n for i, n in enumerate([9, 4, 7, 3,
 SOURCE = partial(SlidingTexture, drives=DRIVES)
 
 
-def test_shard_parsing_and_refusals():
-    assert Shard.parse("2/4") == Shard(2, 4) and str(Shard.parse(" 1 / 1 ")) == "1/1"
-    assert Shard(2, 4).lock_name == "lock-2-of-4"
-    for text in ("0/4", "5/4", "2", "a/b", "-1/4", "2/0"):
-        with pytest.raises(ConfigError, match="shard"):
-            Shard.parse(text)
+# Parsing and the split rule are tested in packages/core/tests/test_shards.py.
 
 
-def test_the_split_covers_every_drive_once_balancing_frames():
-    sizes = {f"drive_{i:03d}": n for i, n in enumerate([1100, 800, 300, 300, 250, 120, 110, 100, 90, 80, 77, 20])}
-    for count in (1, 2, 3, 5, 12, 15):
-        shares = [Shard(k, count).drives(sizes) for k in range(1, count + 1)]
-        assert sorted(d for share in shares for d in share) == sorted(sizes)
-        assert shares == [Shard(k, count).drives(dict(reversed(sizes.items()))) for k in range(1, count + 1)]
-        loads = [sum(sizes[d] for d in share) for share in shares]
-        # Largest-first onto the lightest shard: no shard exceeds the mean by more than one drive's frames.
-        assert max(loads) <= sum(loads) / count + max(sizes.values())
-    assert [sum(sizes[d] for d in Shard(k, 3).drives(sizes)) for k in (1, 2, 3)] == [1120, 1100, 1127]
+def test_a_shard_takes_its_share_of_the_drives_by_their_frames_with_flow(tmp_path):
+    # frames with flow (all but a drive's first): 0001 8, 0003 6, 0005 5, 0002 3, 0004 2; largest first to the lightest
+    shares = [run(tmp_path / "flow.h5", source=SOURCE, shard=Shard(k, 3)) for k in (1, 2, 3)]
+    assert [(s.drives, s.frames) for s in shares] == [(1, 8), (2, 8), (2, 8)]
 
 
 def test_shards_then_a_merge_make_the_same_cache_as_one_run(tmp_path):
@@ -87,7 +76,7 @@ def test_shard_and_merge_together_and_bad_workers_are_refused(tmp_path):
     with pytest.raises(ConfigError, match="not both"):
         run(tmp_path / "flow.h5", source=SOURCE, shard=Shard(1, 2), merge_only=True)
     for workers in (-1, 0, 1.5, True):
-        with pytest.raises(ConfigError, match="workers must be a positive number"):
+        with pytest.raises(ConfigError, match="workers must be a whole number >= 1"):
             run(tmp_path / "flow.h5", source=SOURCE, workers=workers)
     assert not list(tmp_path.iterdir())
 

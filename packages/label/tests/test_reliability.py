@@ -148,7 +148,7 @@ def test_workers_leave_when_the_parent_is_killed(long_drives, tmp_path):
 
 
 def test_a_damaged_part_is_discarded_said_in_the_log_and_done_again(synth_copy, tmp_path):
-    from bevmod_label.shards import Shard
+    from bevmod_core.shards import Shard
 
     root = synth_copy()
     out = tmp_path / "labels.mcap"
@@ -167,7 +167,7 @@ def test_a_damaged_part_is_discarded_said_in_the_log_and_done_again(synth_copy, 
 
 
 def test_a_part_without_its_checksum_record_is_not_reused(synth_copy, tmp_path):
-    from bevmod_label.shards import Shard
+    from bevmod_core.shards import Shard
 
     root = synth_copy()
     out = tmp_path / "labels.mcap"
@@ -181,8 +181,8 @@ def test_a_part_without_its_checksum_record_is_not_reused(synth_copy, tmp_path):
 
 def test_a_changed_configuration_never_reuses_a_part(synth_copy, tmp_path):
     from bevmod_core.grid import BEVGrid
+    from bevmod_core.shards import Shard
     from bevmod_label import LabelConfig
-    from bevmod_label.shards import Shard
 
     root = synth_copy()
     out = tmp_path / "labels.mcap"
@@ -207,7 +207,7 @@ def test_a_second_writer_on_the_same_output_is_refused(sample_copy, tmp_path):
 
 
 def test_shards_run_side_by_side_but_never_beside_the_merge(sample_copy, tmp_path):
-    from bevmod_label.shards import Shard
+    from bevmod_core.shards import Shard
 
     out = tmp_path / "labels.mcap"
     with PartsFolder(out, "label", lock_name=Shard(1, 2).lock_name):

@@ -10,42 +10,46 @@ from pathlib import Path
 import pytest
 
 from bevmod_core.errors import ConfigError, InputError
+from bevmod_core.shards import Shard
 from bevmod_label import label_kitti
-from bevmod_label.shards import Shard, assign_shards
+from bevmod_label.shards import shard_drives
 
 
 @dataclass
 class FakeDrive:
     name: str
-    num_frames: int
+    frames: int | None  # None: its timestamps cannot be read
+
+    @property
+    def num_frames(self) -> int:
+        if self.frames is None:
+            raise InputError("timestamps.txt: not a timestamp", self.name)
+        return self.frames
 
 
 def normalised(path: Path) -> bytes:
     return re.sub(rb'"created_utc": "[^"]*"', b'"created_utc": "-"', path.read_bytes())
 
 
-def test_the_split_is_longest_drive_first_to_the_least_loaded_shard():
+# The split rule itself is tested in packages/core/tests/test_shards.py.
+
+
+def test_the_drives_split_by_their_frames_in_the_order_found():
     frames = [100, 4500, 300, 1200, 800, 2500, 150, 1200, 600]
     drives = [FakeDrive(f"2011_09_26_drive_{i:04d}_sync", n) for i, n in enumerate(frames, start=1)]
-    assigned = assign_shards(drives, 3)
-    assert assigned == assign_shards(list(reversed(drives)), 3)  # the order drives are found in does not matter
-    load = {k: sum(d.num_frames for d in drives if assigned[d.name] == k) for k in (1, 2, 3)}
-    # 4500 -> 1; 2500 -> 2; 1200 (0004) -> 3; 1200 (0008) -> 3; 800 -> 3; 600 -> 2; 300 -> 2; 150 -> 3; 100 -> 3
-    assert load == {1: 4500, 2: 3400, 3: 3450}
-    assert max(load.values()) - min(load.values()) <= max(frames)
-    shards = [Shard(k, 3).select(drives) for k in (1, 2, 3)]
+    shards = [shard_drives(Shard(k, 3), drives) for k in (1, 2, 3)]
+    assert [sum(d.num_frames for d in s) for s in shards] == [4500, 3400, 3450]
     assert sorted(d.name for s in shards for d in s) == sorted(d.name for d in drives)  # each drive exactly once
+    assert all(s == [d for d in drives if d in s] for s in shards)  # in the order given
+    backwards = list(reversed(drives))
+    assert [shard_drives(Shard(k, 3), backwards) for k in (1, 2, 3)] == [s[::-1] for s in shards]
 
 
-def test_more_shards_than_drives_leaves_some_empty():
-    drives = [FakeDrive("a", 10), FakeDrive("b", 10)]
-    assert [len(Shard(k, 4).select(drives)) for k in (1, 2, 3, 4)] == [1, 1, 0, 0]
-
-
-@pytest.mark.parametrize(("text", "message"), [("3", "is not K/N"), ("0/4", "need 1 <= K <= N"), ("5/4", "need 1")])
-def test_a_bad_shard_is_a_config_error(text, message):
-    with pytest.raises(ConfigError, match=message):
-        Shard.parse(text)
+def test_a_drive_whose_frames_cannot_be_counted_still_gets_a_shard_as_0_frames():
+    drives = [FakeDrive("a", 10), FakeDrive("broken", None), FakeDrive("b", 4)]
+    shards = [shard_drives(Shard(k, 2), drives) for k in (1, 2)]
+    # a (10) -> 1; b (4) -> 2; broken (0) -> 2, the lighter: it is reported by the shard that labels it
+    assert [[d.name for d in s] for s in shards] == [["a"], ["broken", "b"]]
 
 
 @pytest.fixture

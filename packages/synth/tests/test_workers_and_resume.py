@@ -185,7 +185,8 @@ def test_a_worker_killed_by_the_os_is_one_line_naming_its_drive(tmp_path, digest
     lines = dict(line.split(" ", 1) for line in result.stdout.strip().splitlines())
     assert "ERROR" in lines, result.stdout + result.stderr
     error = lines["ERROR"]
-    assert "a worker process was killed by SIGKILL while writing this drive" in error and "--workers" in error
+    killed = "a worker process died (killed by SIGKILL: the out-of-memory killer, or kill -9) while writing this drive"
+    assert killed in error and "--workers" in error
     named = [name for name in lines["BUSY"].split() if name in error]
     assert len(named) == 1, f"exactly one of the busy drives is named: {error}"
     assert not (tmp_path / "out" / "2011_09_26" / named[0]).exists()

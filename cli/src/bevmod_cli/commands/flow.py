@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from bevmod_cli.ui import RichProgress, out
-from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, Shard, flow_cache
+from bevmod_core.shards import Shard
+from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, flow_cache
 
 
 def flow(

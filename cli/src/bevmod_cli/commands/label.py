@@ -9,8 +9,8 @@ import typer
 
 from bevmod_cli.ui import RichProgress, out
 from bevmod_core.grid import BEVGrid
+from bevmod_core.shards import Shard
 from bevmod_label import LabelConfig, LabelSummary, label_kitti
-from bevmod_label.shards import Shard
 from bevmod_label.stats import format_table
 
 

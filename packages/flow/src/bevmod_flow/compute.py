@@ -10,10 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import multiprocessing.connection
-import os
-import signal
-import threading
 from collections import deque
 from collections.abc import Generator, Iterable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
@@ -24,6 +20,7 @@ import numpy as np
 
 from bevmod_core.errors import InputError
 from bevmod_core.flowcache import to_float16
+from bevmod_core.workers import become_worker
 from bevmod_flow.backends import FlowConfig, prepare_frame
 from bevmod_flow.plan import Segment, SourceOpener
 
@@ -103,17 +100,9 @@ _worker: SegmentWorker | None = None
 
 def _start_worker(open_source: SourceOpener, config: FlowConfig) -> None:
     global _worker
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the pool
-    parent = multiprocessing.parent_process()
-    if parent is not None:  # a parent killed with -9 cannot end the pool: leave with it instead
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
+    become_worker()
     cv2.setNumThreads(1)  # parallel across processes, not within one
     _worker = SegmentWorker(open_source, config)
-
-
-def _exit_with(parent_sentinel: int) -> None:
-    multiprocessing.connection.wait([parent_sentinel])
-    os._exit(1)
 
 
 def _run_segment(segment: Segment) -> Result:

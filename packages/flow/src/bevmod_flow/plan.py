@@ -1,17 +1,18 @@
-"""What the flow stage computes: the frame pairs, their segments, and the split of drives into shards."""
+"""What the flow stage computes: the frame pairs and their segments (the split into shards: `bevmod_core.shards`)."""
 
 from __future__ import annotations
 
-import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
-from bevmod_core.errors import ConfigError
+from bevmod_core.shards import Shard as Shard  # `bevmod_flow.Shard` is imported from here
+from bevmod_core.workers import usable_cpus
 
+default_workers = usable_cpus  # the name benchmarks/bench_flow.py imports; the one copy is in core
 SEGMENT_FRAMES = 16  # frames per part file: what a kill can lose per worker, against a file per few frames
 
 
@@ -84,55 +85,3 @@ def plan_segments(todo: dict[str, list[int]], drive_order: Sequence[str], size: 
         if run:
             segments.append(Segment(drive_index, drive, tuple(run)))
     return segments
-
-
-@dataclass(frozen=True)
-class Shard:
-    """Shard ``index`` of ``count`` (both from 1, as ``--shard K/N`` writes them): a share of the drives."""
-
-    index: int
-    count: int
-
-    @classmethod
-    def parse(cls, text: str) -> Shard:
-        match = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
-        if not match:
-            raise ConfigError(f"shard {text!r} is not K/N", hint="e.g. --shard 2/4: the second of four shards")
-        shard = cls(int(match[1]), int(match[2]))
-        if not 1 <= shard.index <= shard.count:
-            raise ConfigError(f"shard {text!r}: K must be between 1 and N", hint="shards are numbered 1 to N")
-        return shard
-
-    def __str__(self) -> str:
-        return f"{self.index}/{self.count}"
-
-    @property
-    def lock_name(self) -> str:
-        return f"lock-{self.index}-of-{self.count}"
-
-    def drives(self, frames_per_drive: Mapping[str, int]) -> list[str]:
-        """This shard's drives, sorted: the split balances frames (so wall time) over the shards.
-
-        Drives are taken largest first (ties by name) and each goes to the
-        shard with the fewest frames so far (ties: the lowest K). Every shard
-        of one labels MCAP computes the same split, with no coordination.
-        """
-        loads = [0] * self.count
-        mine = []
-        for drive in sorted(frames_per_drive, key=lambda d: (-frames_per_drive[d], d)):
-            k = min(range(self.count), key=lambda i: (loads[i], i))
-            loads[k] += frames_per_drive[drive]
-            if k == self.index - 1:
-                mine.append(drive)
-        return sorted(mine)
-
-
-def default_workers() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
-def check_workers(workers: int | None) -> int | None:
-    """``workers`` as given, refused if not a positive number (None: one per usable core)."""
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
-        raise ConfigError(f"workers must be a positive number, got {workers!r}", hint="leave it out for one per core")
-    return workers

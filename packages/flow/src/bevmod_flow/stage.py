@@ -25,18 +25,12 @@ from bevmod_core.flowcache import flow_provenance
 from bevmod_core.labels import LabelsReader
 from bevmod_core.parts import PartsFolder
 from bevmod_core.progress import NullProgress, Progress
+from bevmod_core.shards import Shard
+from bevmod_core.workers import check_workers
 from bevmod_flow import store
 from bevmod_flow.backends import FlowConfig
 from bevmod_flow.compute import Result, compute
-from bevmod_flow.plan import (
-    SEGMENT_FRAMES,
-    Shard,
-    SourceOpener,
-    check_workers,
-    default_workers,
-    flow_frames,
-    plan_segments,
-)
+from bevmod_flow.plan import SEGMENT_FRAMES, SourceOpener, flow_frames, plan_segments
 
 
 @dataclass(frozen=True)
@@ -109,7 +103,7 @@ def flow_cache_from(
     started = time.perf_counter()
     config = config or FlowConfig()
     progress = progress or NullProgress()
-    check_workers(workers)
+    workers = check_workers(workers)  # None: one per usable CPU
     if shard is not None and merge_only:
         raise ConfigError("a shard computes its parts and the merge joins them: give --shard or --merge, not both")
     out = Path(out)
@@ -166,7 +160,7 @@ def flow_cache_from(
                 hint="run the shards that hold them (--shard K/N), or leave out --merge to compute them here",
             )
         segments = plan_segments(todo, drive_order, segment_frames)
-        workers = max(1, min(workers or default_workers(), len(segments) or 1))
+        workers = max(1, min(workers, len(segments) or 1))
         what = f"flow ({backend.name} {backend.params['preset']}{f', shard {shard}' if shard else ''})"
         progress.start("flow", what, total)
         progress.advance("flow", len(done))

@@ -23,15 +23,17 @@ from bevmod_core.kitti import KittiDrive, find_drives
 from bevmod_core.parts import LOCK_NAME, PartsFolder
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, sha256_file
+from bevmod_core.shards import Shard
+from bevmod_core.workers import check_workers
 from bevmod_label.config import LabelConfig
 from bevmod_label.drive_labels import DriveResult
 from bevmod_label.drive_parts import FORMAT, DriveJob, JobSettings, Outcome
 from bevmod_label.mcap_out import merge_parts
 from bevmod_label.overrides import Override, check_against, read_overrides
-from bevmod_label.shards import Shard
+from bevmod_label.shards import shard_drives
 from bevmod_label.stats import ClassCounts, statistics_record
 from bevmod_label.validate import check_drive
-from bevmod_label.workers import default_workers, run_jobs
+from bevmod_label.workers import run_jobs
 
 __all__ = ["FORMAT", "LabelSummary", "label_kitti"]
 
@@ -84,13 +86,13 @@ def label_kitti(
     started = time.perf_counter()
     config = config or LabelConfig()
     progress = progress or NullProgress()
-    workers = _check_workers(workers)
+    workers = check_workers(workers)
     if shard is not None and merge_only:
         raise ConfigError("--merge combines the shards' parts; it cannot be one shard", hint="drop --shard or --merge")
     output = _check_output(Path(output))
     overrides = read_overrides(overrides_path) if overrides_path else []
     found = find_drives(root, pattern)
-    mine = shard.select(found) if shard else found
+    mine = shard_drives(shard, found) if shard else found
     if shard:
         progress.log(f"shard {shard}: {len(mine)} of {len(found)} drives")
     settings = JobSettings(config, output, skip_invalid, merge_only)
@@ -158,16 +160,6 @@ def _label_drives(
     if reused:
         progress.log(f"reused the finished parts of {reused} of {len(jobs)} drives from {parts.folder}")
     return outcomes, sorted(skipped + [o.skipped for o in outcomes if o.skipped])
-
-
-def _check_workers(workers: int | None) -> int:
-    if workers is None:
-        return default_workers()
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(
-            f"workers must be a whole number >= 1, got {workers!r}", hint="None (0 on the command line): one per CPU"
-        )
-    return workers
 
 
 def _check_output(output: Path) -> Path:

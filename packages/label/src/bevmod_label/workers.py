@@ -6,16 +6,15 @@ breaks instead: the parent sees it within its poll interval and stops with
 one line naming the drive the dead worker was labelling (and how it died);
 every part finished before stays in the parts folder for the rerun. Workers
 ignore Ctrl-C (the parent's to handle) and exit by themselves when the parent
-is killed, so a kill -9 of the parent leaves no orphan labelling on.
+is killed (`bevmod_core.workers.become_worker`), so a kill -9 of the parent
+leaves no orphan labelling on.
 """
 
 from __future__ import annotations
 
 import multiprocessing
-import multiprocessing.connection
 import os
 import signal
-import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -26,13 +25,10 @@ from typing import Any
 from bevmod_core.errors import BevmodError
 from bevmod_core.parts import PartsFolder
 from bevmod_core.progress import Progress
+from bevmod_core.workers import become_worker, describe_exit
 from bevmod_label.drive_parts import DriveJob, JobSettings, Outcome, run_job
 
 POLL_S = 0.2  # how often the parent looks at the workers' progress and at dead workers
-
-
-def default_workers() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def run_jobs(jobs: list[DriveJob], settings: JobSettings, workers: int, progress: Progress) -> list[Outcome]:
@@ -99,23 +95,15 @@ class _Pool:
             code = process.exitcode if process is not None else None
             if code != -signal.SIGTERM:  # the executor ends the other workers with SIGTERM once one has died
                 dead[drive] = code
-        what = ", ".join(f"{drive} ({_how(code)})" for drive, code in sorted(dead.items())) or "(unknown drive)"
+        what = (
+            ", ".join(f"{drive} ({describe_exit(code)})" for drive, code in sorted(dead.items())) or "(unknown drive)"
+        )
         return BevmodError(
             f"a worker process died while labelling drive {what}",
             settings.output,
             hint=f"finished drives are kept in {settings.output.name}.parts/ and reused by a rerun; if the machine "
             "ran out of memory, rerun with fewer --workers",
         )
-
-
-def _how(exitcode: int | None) -> str:
-    if exitcode is None:
-        return "it vanished"
-    if exitcode < 0:
-        name = signal.Signals(-exitcode).name
-        why = ": the out-of-memory killer, or kill -9" if exitcode == -signal.SIGKILL else ""
-        return f"killed by {name}{why}"
-    return f"exit code {exitcode}"
 
 
 _messages: Any = None  # the worker's end of the parent's SimpleQueue
@@ -125,17 +113,8 @@ _parts_folder: Path | None = None  # where this worker writes its temporary part
 def _start_worker(messages: Any) -> None:
     global _messages
     _messages = messages
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the pool
+    become_worker(before_exit=_remove_my_partials)  # a parent killed with -9: leave no temporary part behind
     signal.signal(signal.SIGTERM, _ended)  # the parent ending the pool early
-    parent = multiprocessing.parent_process()
-    if parent is not None:  # a parent killed with -9 cannot end the pool: leave with it instead
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
-
-
-def _exit_with(parent_sentinel: int) -> None:
-    multiprocessing.connection.wait([parent_sentinel])
-    _remove_my_partials()
-    os._exit(1)
 
 
 def _ended(signum: int, frame: Any) -> None:

@@ -11,11 +11,9 @@ queue and the parent draws it, so the bars are the same as in one process.
 from __future__ import annotations
 
 import multiprocessing
-import multiprocessing.connection
 import os
 import queue as queues
 import signal
-import threading
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -26,14 +24,11 @@ import cv2
 
 from bevmod_core.errors import BevmodError
 from bevmod_core.progress import Progress
+from bevmod_core.workers import become_worker, describe_exit
+from bevmod_core.workers import usable_cpus as usable_cpus  # generate.py and benchmarks/bench_synth.py import it here
 
 T = TypeVar("T")
 Job = Callable[[int, Progress], T]  # job(item, progress); picklable: a module-level function or a partial of one
-
-
-def usable_cpus() -> int:
-    """The CPUs this process may run on (its affinity), not all the machine has."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def run_jobs(job: Job[T], items: list[int], workers: int, progress: Progress, where: Callable[[int], Path]) -> list[T]:
@@ -81,8 +76,7 @@ def _died(processes: dict[int, Any], running: dict[int, int], where: Callable[[i
     named = [(where(running[pid]), code) for pid, code in dead.items() if pid in running]
     if named:
         path, code = named[0]
-        how = f"was killed by {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
-        return BevmodError(f"a worker process {how} while writing this drive", path, hint=hint)
+        return BevmodError(f"a worker process died ({describe_exit(code)}) while writing this drive", path, hint=hint)
     in_flight = ", ".join(where(item).name for item in sorted(running.values())) or "none had started"
     return BevmodError(f"a worker process died while writing drives ({in_flight})", hint=hint)
 
@@ -127,17 +121,9 @@ _messages: Any = None
 
 def _start_worker(messages: Any) -> None:
     global _messages
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle; it ends the workers
-    parent = multiprocessing.parent_process()
-    if parent is not None:  # a parent killed with -9 cannot end its workers: leave with it instead
-        threading.Thread(target=_exit_with, args=(parent.sentinel,), daemon=True).start()
+    become_worker()
     cv2.setNumThreads(1)  # parallel across processes, not within one
     _messages = messages
-
-
-def _exit_with(parent_sentinel: int) -> None:
-    multiprocessing.connection.wait([parent_sentinel])
-    os._exit(1)
 
 
 def _run(job: Job[T], item: int) -> T:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
+from bevmod_core.workers import usable_cpus
 from bevmod_model.runtime import choose_device
 
 
@@ -48,8 +49,7 @@ def cpu_threads(requested: int, workers: int, world: int) -> int:
     """
     if requested:
         return requested
-    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, usable // world - workers)
+    return max(1, usable_cpus() // world - workers)
 
 
 def stop(processes: Processes) -> None:
