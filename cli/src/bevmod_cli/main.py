@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from bevmod_cli.commands import chain, flow, info, label, predict, synth, train
+from bevmod_cli.commands import chain, export, flow, info, label, predict, synth, train
 from bevmod_cli.commands import eval as eval_command
 from bevmod_cli.ui import err, out
 from bevmod_core import __version__
@@ -30,6 +30,7 @@ app.command("eval")(eval_command.eval_checkpoints)
 app.command("demo")(chain.demo)
 app.command("reproduce")(chain.reproduce)
 app.command("predict")(predict.predict)
+app.command("export")(export.export)
 
 
 @app.callback(invoke_without_command=True)

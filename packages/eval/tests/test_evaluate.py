@@ -26,6 +26,7 @@ from bevmod_eval import Report, evaluate, read_report, scoring
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import label_kitti
 from bevmod_model import Predictor
+from bevmod_model.runtime import cpu_has_bf16
 
 
 def strict_json(path: Path) -> dict:
@@ -67,7 +68,8 @@ def test_report_json_holds_every_part_with_its_meta(report_dir):
         assert len(result["metrics"]["pr_curves"]["moving"]["precision"]) == 100
         assert result["shown_frames"] and {s["kind"] for s in result["shown_frames"]} <= {"good", "hard"}
         assert row["threshold"] == 0.5 and "default 0.5" in result["threshold_source"]  # none recorded
-        assert result["precisions"][0]["precision"] == "fp32"
+        scored = [p["precision"] for p in result["precisions"]]  # the scored one (auto) first, fp32 always beside
+        assert scored[0] == ("bf16" if cpu_has_bf16() else "fp32") and "fp32" in scored
     front = report["checkpoints"][report["comparison"][2]["name"]]
     assert front["speed"]["pipeline"]["ms_per_frame"]["ipm"] > 0  # the projection is part of its pipeline
 
@@ -175,7 +177,7 @@ def test_a_training_run_is_scored_on_its_validation_drives_at_its_threshold(synt
 
 
 def test_the_same_frames_at_another_precision_are_scored_beside(synthetic, trained_run, tmp_path):
-    config = dataclasses.replace(QUICK, compare_precisions=("fp32", "bf16"))
+    config = dataclasses.replace(QUICK, precision="fp32", compare_precisions=("fp32", "bf16"))
     result = next(
         iter(evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path, config).checkpoints.values())
     )

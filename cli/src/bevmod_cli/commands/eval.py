@@ -29,6 +29,14 @@ def eval_checkpoints(
         str,
         typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native)."),
     ] = EvalConfig.precision,
+    runtime: Annotated[
+        str,
+        typer.Option(
+            "--runtime",
+            help="torch, onnxruntime or openvino for the scored and timed network (the last two export each "
+            "checkpoint to a temporary ONNX file; bevmod-model's onnx or openvino extra).",
+        ),
+    ] = EvalConfig.runtime,
     threshold: Annotated[
         float | None,
         typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
@@ -48,6 +56,7 @@ def eval_checkpoints(
         drives=tuple(drives) if drives else None,
         device=device,
         precision=precision,
+        runtime=runtime,
         threshold=threshold,
         batch_size=batch_size,
         workers=workers,

@@ -25,12 +25,26 @@ def predict(
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
     precision: Annotated[
         str, typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native).")
-    ] = "fp32",
+    ] = "auto",
+    runtime: Annotated[
+        str,
+        typer.Option(
+            "--runtime",
+            help="torch, onnxruntime or openvino: the last two run the network exported to ONNX (--onnx, else a "
+            "temporary export); they need bevmod-model's onnx or openvino extra.",
+        ),
+    ] = "torch",
+    onnx: Annotated[
+        Path | None,
+        typer.Option(
+            "--onnx", help="An export of this checkpoint (`bevmod export`) for --runtime; checked against it."
+        ),
+    ] = None,
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:
         summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
-                              precision=precision, progress=progress)  # fmt: skip
+                              precision=precision, runtime=runtime, exported=onnx, progress=progress)  # fmt: skip
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
         f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "

@@ -21,7 +21,6 @@ from bevmod_core.grid import BEVGrid, GridResampler
 from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig
 from bevmod_model import Checkpoint, Predictor, load_checkpoint
-from bevmod_model.runtime import resolve_precision
 
 
 @dataclass
@@ -61,8 +60,13 @@ def open_checkpoint(
     device: torch.device,
     precision: str,
     threshold: float | None,
+    runtime: str = "torch",
 ) -> Evaluated:
-    """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for."""
+    """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
+
+    ``runtime`` other than "torch" exports the network to a temporary ONNX file for that runtime
+    (`bevmod_model.runtimes`); the predictor's other steps stay the same.
+    """
     checkpoint = load_checkpoint(path, map_location="cpu")
     record = checkpoint.record
     notes = []
@@ -92,7 +96,7 @@ def open_checkpoint(
         ) from None
     # The pipeline is timed with the flow the network learned from: the cache's settings (checked above).
     flow_function = FlowConfig.of_cache(flow.config).make_function() if checkpoint.config.motion == "flow" else None
-    predictor = Predictor(checkpoint, device, resolve_precision(precision, device), flow_function, threshold)
+    predictor = Predictor(checkpoint, device, precision, flow_function, threshold, runtime=runtime)
     if threshold is not None:
         source = f"--threshold {threshold:g}"
     elif record.threshold_chosen_on:

@@ -56,13 +56,17 @@ from bevmod_eval.scoring import PrecisionCheck, precision_checks, predictions_fi
 from bevmod_eval.selection import CLASS_SETS, GroundTruth, choose_samples, scored_classes
 from bevmod_eval.speed import PIPELINE_STAGES, device_info, model_speed, pipeline_speed
 from bevmod_model.runtime import DEVICES, PRECISIONS, choose_device, cpu_has_bf16
+from bevmod_model.runtimes import RUNTIMES
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     drives: tuple[str, ...] | None = None  # drive names or globs; None: the checkpoints' validation drives (or all)
     device: str = "auto"  # "auto" (CUDA when there is one), "cpu" or "cuda"
-    precision: str = "fp32"  # of the scored and timed network: "fp32", "bf16" or "auto" (bevmod_model.runtime)
+    precision: str = "auto"  # of the scored and timed network: "fp32", "bf16" or "auto" (bf16 where the hardware
+    # computes it natively: the IoU it costs is measured in every report, beside fp32)
+    runtime: str = "torch"  # of the scored and timed network: "torch", "onnxruntime" or "openvino" (exported to a
+    # temporary ONNX file, bevmod_model.runtimes); the other precisions are compared in torch
     compare_precisions: tuple[str, ...] | None = None  # also scored, for the IoU they cost; None: fp32 and bf16 where
     # the hardware computes bf16 natively (elsewhere bf16 is emulated, slow and pointless to measure)
     batch_size: int = 8
@@ -92,6 +96,8 @@ class EvalConfig:
             raise ConfigError(f"device {self.device!r} is not one of {', '.join(DEVICES)}")
         if self.precision not in PRECISIONS or any(p not in PRECISIONS for p in self.compare_precisions or ()):
             raise ConfigError(f"precisions must be among {', '.join(PRECISIONS)}")
+        if self.runtime not in RUNTIMES:
+            raise ConfigError(f"runtime {self.runtime!r} is not one of {', '.join(RUNTIMES)}")
         if self.classes not in CLASS_SETS:
             raise ConfigError(f"classes {self.classes!r} is not one of {', '.join(CLASS_SETS)}")
         threshold_ok = self.threshold is None or 0 < self.threshold < 1
@@ -139,7 +145,8 @@ def evaluate(
         flow = stack.enter_context(FlowCacheReader(Path(flow_path)))
         check_pair(labels, flow)
         opened = [
-            open_checkpoint(Path(p), labels, flow, device, config.precision, config.threshold) for p in checkpoints
+            open_checkpoint(Path(p), labels, flow, device, config.precision, config.threshold, config.runtime)
+            for p in checkpoints
         ]
         evaluated = unique_names(opened)
         grid = common_grid(evaluated)
@@ -247,7 +254,7 @@ def _speed(
     model = model_speed(predictor, P, config.speed_batch_sizes, config.speed_warmup, config.speed_iterations)
     frames = _consecutive_frames(samples, drive, config.speed_warmup + config.pipeline_frames)
     pipeline = pipeline_speed(predictor, labels, drive, frames, config.speed_warmup)
-    return Speed(load, predictor.precision, "torch", model, pipeline)
+    return Speed(load, predictor.precision, predictor.runtime, model, pipeline)
 
 
 def _consecutive_frames(samples: list[Sample], drive: str, wanted: int) -> list[int]:

@@ -10,12 +10,19 @@ paper's baseline). `bevmod eval` scores and times through these methods,
 `bevmod predict` and the demo run them frame by frame, so what is reported is
 what runs. Decisions use the threshold the checkpoint carries (chosen on its
 validation drives) unless another is given.
+
+The network runs in a runtime: ``torch`` (the checkpoint's module), or the
+network exported to ONNX and run by ``onnxruntime`` or ``openvino``
+(`bevmod_model.runtimes`; ``exported`` names a file `bevmod export` made from
+this checkpoint, else it is exported to a temporary file). Every other step
+stays the same, so the runtime changes the network's arithmetic only.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,6 +33,7 @@ from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
 from bevmod_model.runtime import choose_device, inference, memory_format, resolve_precision
+from bevmod_model.runtimes import Network, open_network, runtime_precision
 
 FlowFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (previous RGB, RGB) -> (h, w, 2) flow
 
@@ -57,14 +65,22 @@ class Predictor:
         precision: str = "fp32",
         flow: FlowFunction | None = None,
         threshold: float | None = None,
+        runtime: str = "torch",
+        exported: str | Path | None = None,
     ):
         self.checkpoint = checkpoint
         self.config = checkpoint.config
         self.device = device if isinstance(device, torch.device) else choose_device(device)
-        self.precision = resolve_precision(precision, self.device)
         self.flow = flow
         self.threshold = checkpoint.record.threshold if threshold is None else threshold
-        self.net = checkpoint.model.to(self.device, memory_format=memory_format(self.precision)).eval()
+        self.runtime = runtime
+        self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
+        if runtime == "torch":
+            self.precision = resolve_precision(precision, self.device)
+            self.net = checkpoint.model.to(self.device, memory_format=memory_format(self.precision)).eval()
+        else:
+            self.precision = runtime_precision(runtime, precision, self.device)
+            self.net = open_network(checkpoint, runtime, self.precision, self.device, exported)
 
     @property
     def needs_previous(self) -> bool:
@@ -89,6 +105,8 @@ class Predictor:
 
     def network(self, batch: dict[str, Tensor]) -> Tensor:
         """Probabilities (B, 2, ...) in the head's space: the BEV grid, or the image plane for head "front"."""
+        if self.runtime != "torch":  # the runtime brings its own precision and memory layout
+            return torch.sigmoid(self.net(batch["rgb"], batch.get("motion"), batch["P"]).to(self.device))
         rgb = batch["rgb"].to(self.device, memory_format=memory_format(self.precision))
         motion = batch.get("motion")
         if motion is not None:

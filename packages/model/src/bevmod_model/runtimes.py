@@ -1,0 +1,154 @@
+"""The exported network in another runtime, called as the torch network is: ``net(rgb, motion, P) -> logits``.
+
+    torch        the checkpoint's own module (`bevmod_model.runtime`: fp32, or bf16 autocast + channels_last)
+    onnxruntime  ONNX Runtime, fp32; CUDA where ``device`` is cuda and the CUDA provider is installed
+    openvino     OpenVINO on the CPU: fp32, or bf16 through its inference precision hint (AMX, AVX512-BF16)
+
+Both take the file `bevmod_model.export.export_onnx` writes, checked against
+the checkpoint (`check_export`), or export the checkpoint to a temporary file
+themselves. Inputs and outputs are torch tensors, so `bevmod_model.Predictor`
+keeps the one path (flow, inputs, sigmoid, IPM, threshold) for every runtime.
+The runtimes use as many threads as torch does, so that timings compare.
+
+onnxruntime and openvino are optional: ``pip install 'bevmod-model[onnx]'``
+or ``'bevmod-model[openvino]'``; without them, asking for one is one line
+naming the extra.
+"""
+
+from __future__ import annotations
+
+import copy
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from bevmod_core.errors import ConfigError
+from bevmod_model.checkpoint import Checkpoint
+from bevmod_model.export import INPUT_NAMES, check_export, example_inputs, export_onnx, require
+from bevmod_model.runtime import resolve_precision
+
+RUNTIMES = ("torch", "onnxruntime", "openvino")
+EXTRAS = {"onnxruntime": "onnx", "openvino": "openvino"}
+Network = Callable[[Tensor, Tensor | None, Tensor | None], Tensor]
+
+
+def runtime_precision(runtime: str, precision: str, device: torch.device) -> str:
+    """``fp32`` or ``bf16`` for ``precision`` in ``runtime`` on ``device``; what a runtime cannot do is refused."""
+    if runtime not in RUNTIMES:
+        raise ConfigError(f"runtime {runtime!r} is not one of {', '.join(RUNTIMES)}")
+    resolved = resolve_precision(precision, device)
+    if runtime == "onnxruntime" and resolved == "bf16":
+        if precision == "auto":
+            return "fp32"
+        raise ConfigError(
+            "--runtime onnxruntime runs the exported network in fp32",
+            hint="use --precision fp32, or bf16 with --runtime openvino or torch",
+        )
+    if runtime == "openvino" and device.type != "cpu":
+        raise ConfigError(f"--runtime openvino runs on the CPU here, not on {device}", hint="use --device cpu")
+    return resolved
+
+
+def open_network(
+    checkpoint: Checkpoint, runtime: str, precision: str, device: torch.device, exported: str | Path | None = None
+) -> Network:
+    """``checkpoint``'s network in ``runtime`` (not "torch") at ``precision`` (resolved by `runtime_precision`).
+
+    ``exported``: a file `bevmod export` made from this checkpoint (refused if it is another's); None exports the
+    checkpoint to a temporary file, removed once the runtime has read it.
+    """
+    make = {"onnxruntime": OnnxRuntimeNetwork, "openvino": OpenVinoNetwork}[runtime]
+    require(runtime, EXTRAS[runtime], f"--runtime {runtime}")
+    if exported is not None:
+        check_export(exported, checkpoint)
+        return make(Path(exported), precision, device)
+    with tempfile.TemporaryDirectory(prefix="bevmod-export-") as folder:
+        path = Path(folder) / "model.onnx"
+        export_onnx(checkpoint, path)
+        return make(path, precision, device)
+
+
+def finite(logits: Tensor) -> Tensor:
+    """The logits, or one line saying why an exported network gave NaN (its lift splat's guard on P, see export)."""
+    if not torch.isfinite(logits).all():
+        raise ConfigError(
+            "the exported network gave non-finite logits (an export of view transform 'lift' for a level camera "
+            "gives NaN for a P that is not a level camera without skew)",
+            hint="check the inputs and the calibration, or use --runtime torch for such a camera",
+        )
+    return logits
+
+
+def feed(names: list[str], rgb: Tensor, motion: Tensor | None, P: Tensor | None) -> dict[str, np.ndarray]:
+    """The graph's inputs as contiguous float32 arrays on the host."""
+    given = dict(zip(INPUT_NAMES, (rgb, motion, P), strict=True))
+    missing = [name for name in names if given[name] is None]
+    if missing:
+        raise ValueError(f"the exported network takes {', '.join(names)}; {', '.join(missing)} not given")
+    return {name: np.ascontiguousarray(given[name].detach().float().cpu().numpy()) for name in names}  # type: ignore[union-attr]
+
+
+class OnnxRuntimeNetwork:
+    """An exported network in an ONNX Runtime session."""
+
+    runtime = "onnxruntime"
+
+    def __init__(self, path: Path, precision: str, device: torch.device):
+        ort = require("onnxruntime", "onnx", "--runtime onnxruntime")
+        assert precision == "fp32", precision
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = torch.get_num_threads()
+        providers = ["CPUExecutionProvider"]
+        if device.type == "cuda":
+            if "CUDAExecutionProvider" not in ort.get_available_providers():
+                raise ConfigError(
+                    "--runtime onnxruntime on CUDA needs ONNX Runtime's CUDA provider",
+                    hint="pip install onnxruntime-gpu, or use --device cpu",
+                )
+            providers.insert(0, "CUDAExecutionProvider")
+        self.session = ort.InferenceSession(str(path), options, providers=providers)
+        self.names = [i.name for i in self.session.get_inputs()]
+        self.precision, self.device = precision, device
+
+    def __call__(self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None) -> Tensor:
+        (logits,) = self.session.run(None, feed(self.names, rgb, motion, P))
+        return finite(torch.from_numpy(logits))
+
+
+class OpenVinoNetwork:
+    """An exported network compiled by OpenVINO for the CPU, at fp32 or bf16 (its inference precision hint)."""
+
+    runtime = "openvino"
+
+    def __init__(self, path: Path, precision: str, device: torch.device):
+        ov = require("openvino", "openvino", "--runtime openvino")
+        core = ov.Core()
+        # Explicit f32: on a CPU with AMX OpenVINO would otherwise run bf16 of its own accord.
+        config = {
+            "INFERENCE_PRECISION_HINT": "bf16" if precision == "bf16" else "f32",
+            "INFERENCE_NUM_THREADS": torch.get_num_threads(),
+            "PERFORMANCE_HINT": "LATENCY",
+        }
+        self.compiled = core.compile_model(core.read_model(str(path)), "CPU", config)
+        self.request = self.compiled.create_infer_request()
+        self.names = [port.get_any_name() for port in self.compiled.inputs]
+        self.precision, self.device = precision, device
+
+    def __call__(self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None) -> Tensor:
+        result = self.request.infer(feed(self.names, rgb, motion, P))
+        return finite(
+            torch.from_numpy(np.array(result[self.compiled.output(0)]))
+        )  # a copy: the request reuses its buffer
+
+
+def probability_difference(checkpoint: Checkpoint, network: Network, batch: int = 2) -> float:
+    """Largest |p_runtime - p_torch| of the sigmoid probabilities on random inputs, torch in fp32 eager."""
+    reference = copy.deepcopy(checkpoint.model).float().cpu().eval()
+    rgb, motion, P = example_inputs(checkpoint.config, batch)
+    with torch.inference_mode():
+        expected = torch.sigmoid(reference(rgb, motion, P))
+        return float((torch.sigmoid(network(rgb, motion, P).float()) - expected).abs().max())
