@@ -41,7 +41,20 @@ def inputs(kitti_sample, tmp_path_factory):
 def test_train_tiny_then_resume_the_finished_run(inputs, tmp_path):
     labels, flow = map(str, inputs)
     run = tmp_path / "run"
-    options = ("--preset", "tiny", "--epochs", "1", "--batch-size", "2", "--val-drives", "*_0002_sync")
+    # The KITTI sample has no Velodyne scans, so the LiDAR-supervised default ('depth') is refused (tested below);
+    # 'lift' is the same network without the depth loss.
+    options = (
+        "--preset",
+        "tiny",
+        "--variant",
+        "lift",
+        "--epochs",
+        "1",
+        "--batch-size",
+        "2",
+        "--val-drives",
+        "*_0002_sync",
+    )
     result = bevmod("train", labels, flow, "--out", str(run), *options, "--workers", "0", "--classes", "all")
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith(f"completed: {run} after 1/1 epochs; validation moving IoU")
@@ -74,5 +87,8 @@ def test_refusals_are_one_line(inputs, tmp_path):
     )
     assert "preset 'huge' is not one of paper, tiny" in _error_line(
         bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--preset", "huge")
+    )
+    assert "no training frame has a depth map (no Velodyne scans)" in _error_line(
+        bevmod("train", labels, flow, "--out", str(tmp_path / "d"), "--preset", "tiny", "--val-drives", "*_0002_sync")
     )
     assert "flow cache does not exist" in _error_line(bevmod("train", labels, str(tmp_path / "no.h5"), "--out", "r"))

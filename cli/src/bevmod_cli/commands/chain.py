@@ -30,8 +30,11 @@ def reproduce(
         "reproduction"
     ),
     drives: Annotated[
-        int, typer.Option("--drives", help="Synthetic drives to train on; the last quarter validates.")
+        int, typer.Option("--drives", help="Synthetic drives to train and validate on.")
     ] = REPRODUCTION.drives,
+    val_drives: Annotated[
+        int, typer.Option("--val-drives", help="The last this many of them validate (best epoch, threshold).")
+    ] = REPRODUCTION.val_drives,
     test_drives: Annotated[
         int, typer.Option("--test-drives", help="Drives of another seed, scored for the tables.")
     ] = REPRODUCTION.test_drives,
@@ -43,21 +46,25 @@ def reproduce(
         str, typer.Option("--preset", help="Training preset: tiny (CPU) or paper (the paper's, a GPU).")
     ] = REPRODUCTION.preset,
     epochs: Annotated[
-        int | None, typer.Option("--epochs", help="Epochs per run (default: 6 for tiny, the preset's otherwise).")
+        int | None,
+        typer.Option(
+            "--epochs", help=f"Epochs per run (default: {REPRODUCTION.epochs} for tiny, the preset's otherwise)."
+        ),
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
 ) -> None:
     """The paper's comparisons (Table 2, Table 3) on a synthetic benchmark with held-out drives.
 
-    Trains RGB+flow and RGB+RGB(prev) end-to-end BEV, RGB+flow front view + IPM,
-    and the geometric view transform (flat-ground IPM of features), then scores
-    all on the same held-out frames. Scale it to the paper's settings on a GPU
+    Trains the recommended model (lift-splat with LiDAR-supervised depth), the
+    same network without the depth loss, and the paper's three: RGB+flow and
+    RGB+RGB(prev) end-to-end BEV, RGB+flow front view + IPM; then scores all on
+    the same held-out frames. Scale it to the paper's settings on a GPU
     with --preset paper --size 1242x375 and more drives.
     """
     config = dataclasses.replace(
         REPRODUCTION,
         drives=drives,
-        val_drives=max(1, drives // 4),
+        val_drives=val_drives,
         test_drives=test_drives,
         frames=frames,
         image_size=parse_size(size),

@@ -89,15 +89,17 @@ class ChainConfig:
         return tuple(drive_name(n) for n in range(self.drives + 1, self.drives + self.test_drives + 1))
 
 
-DEMO = ChainConfig()
+# Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
+# Sized to the minutes they promise on 2 CPU cores: about 13 for the demo, under 60 for the reproduction.
+DEMO = ChainConfig(drives=80, val_drives=8, test_drives=8, frames=8, epochs=16)
 REPRODUCTION = ChainConfig(
-    drives=16,
-    val_drives=4,
-    test_drives=4,
-    frames=50,
+    drives=162,
+    val_drives=12,
+    test_drives=24,
+    frames=8,
     seed=2021,
-    variants=("flow", "rgb_prev", "front", "ipm"),
-    epochs=6,
+    variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
+    epochs=14,
 )
 
 

@@ -39,6 +39,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "depth": {"motion": "flow", "head": "bev", "view_transform": "lift"},  # lift-splat, LiDAR-supervised depth
 }
 DEPTH_SUPERVISED = ("depth",)  # variants whose depth head trains against projected LiDAR returns
+LIFTED = ("lift", "depth")  # variants whose view transform is the lift-splat
 RECOMMENDED = "depth"
 PRECISIONS = ("auto", "fp32", "bf16")
 CLASS_SETS = ("vehicles", "all")
@@ -76,7 +77,7 @@ class TrainConfig:
     jitter: float = 0.2  # photometric: brightness, contrast and saturation factors in [1 - jitter, 1 + jitter]
     zoom: float = 0.0  # focal length times a factor in [1 - zoom, 1 + zoom], P told (views "ipm", "lift" only)
     seed: int = 0
-    workers: int = 2  # data-loader worker processes per training process; changes speed, not results
+    workers: int = 2  # processes that prepare the samples once, before the first epoch; changes speed, not results
     threads: int = 0  # CPU only: torch's intra-op threads per process; 0 = the usable CPUs left over by the workers
     device: str = "auto"
     pretrained: str | None = None  # a torchvision resnet18 state-dict file; None trains from scratch
@@ -172,7 +173,7 @@ def _tiny_model(variant: str) -> ModelConfig:
         grid=BEVGrid(cell=0.5),
         encoder_width=16,
         decoder_widths=(64, 32, 16, 16, 8),
-        lift_depth_bins=16,
+        lift_depth_bins=48,  # 1.5 m per bin to 70 m: finer than the depth the 320x96 image resolves beyond 25 m
     )
 
 
@@ -201,5 +202,7 @@ def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConf
             lr=5e-3,
             workers=1,
             depth_weight=depth_weight,
+            # soft Dice beside the BCE for the lifted models only: the paper's rows keep the paper's loss
+            dice_weight=1.0 if variant in LIFTED else 0.0,
         )
     return base.with_changes(**overrides)

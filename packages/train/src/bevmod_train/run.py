@@ -322,7 +322,7 @@ def _log_setup(
     log(
         f"bevmod train: preset {config.preset}, variant {config.variant}, {config.epochs} epochs, batch "
         f"{config.batch_size} over {processes.world} process(es) on {processes.device} ({torch.get_num_threads()} "
-        f"threads, {config.workers} loader workers each), {config.optimizer} "
+        f"threads; samples prepared by {config.workers} worker processes), {config.optimizer} "
         f"lr {config.lr} ({config.schedule})"
     )
     log(f"initialised {run['initialisation']}")
