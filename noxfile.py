@@ -57,12 +57,18 @@ def needs_torch(folder: Path) -> bool:
     return any(req.startswith("torch") for f in local_closure(folder) for req in _requirements(f))
 
 
+def extras(folder: Path) -> str:
+    """Every optional extra a package declares (its test extra, optional runtimes), so that their tests run too."""
+    optional = tomllib.loads((folder / "pyproject.toml").read_text())["project"].get("optional-dependencies", {})
+    return f"[{','.join(sorted(optional))}]" if optional else ""
+
+
 def install(session: nox.Session, folder: Path) -> None:
-    """torch first (the local CPU build), then the package with its test extra and local dependencies."""
+    """torch first (the local CPU build), then the local dependencies, then the package with all its extras."""
     if needs_torch(folder):
         session.install(TORCH)
-    closure = [str(f.relative_to(ROOT)) for f in local_closure(folder)]
-    session.install(*closure[:-1], f"./{closure[-1]}[test]")
+    closure = [f"./{f.relative_to(ROOT)}" for f in local_closure(folder)]
+    session.install(*closure[:-1], closure[-1] + extras(folder))
 
 
 PACKAGES = [f.name for f in members().values()]

@@ -186,7 +186,7 @@ def describe_run(path: Path) -> dict[str, Any]:
     if not state.is_file():
         done, status = 0, "stopped before its first epoch was saved: the same command, or --resume, starts it again"
     else:  # state.pt is what --resume continues from (metrics.jsonl is written just after it)
-        done = describe_checkpoint(state).get("epochs_done")
+        done = int(describe_checkpoint(state).get("epochs_done") or 0)
         status = "finished" if done == epochs else f"stopped after epoch {done} of {epochs}: --resume continues it"
     info: dict[str, Any] = {
         "training_run": str(path),

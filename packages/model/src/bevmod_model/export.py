@@ -255,7 +255,7 @@ def example_inputs(config: ModelConfig, batch: int) -> tuple[Tensor, Tensor | No
 
 def exportable(model: BEVModNet) -> BEVModNet:
     """A float32 copy on the CPU in eval mode; its lift view transform, if any, an `ExportableLiftSplat`."""
-    net = copy.deepcopy(model).float().cpu().eval().to(memory_format=torch.contiguous_format)
+    net = copy.deepcopy(model).float().cpu().eval().to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
     if isinstance(net.view_transform, LiftSplat):
         net.view_transform.__class__ = ExportableLiftSplat  # the same module, weights and buffers; one method differs
     return net

@@ -77,7 +77,8 @@ class Predictor:
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
         if runtime == "torch":
             self.precision = resolve_precision(precision, self.device)
-            self.net = checkpoint.model.to(self.device, memory_format=memory_format(self.precision)).eval()
+            net = checkpoint.model.to(self.device)
+            self.net = net.to(memory_format=memory_format(self.precision)).eval()  # type: ignore[call-overload]
         else:
             self.precision = runtime_precision(runtime, precision, self.device)
             self.net = open_network(checkpoint, runtime, self.precision, self.device, exported)

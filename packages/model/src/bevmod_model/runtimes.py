@@ -61,15 +61,20 @@ def open_network(
     ``exported``: a file `bevmod export` made from this checkpoint (refused if it is another's); None exports the
     checkpoint to a temporary file, removed once the runtime has read it.
     """
-    make = {"onnxruntime": OnnxRuntimeNetwork, "openvino": OpenVinoNetwork}[runtime]
     require(runtime, EXTRAS[runtime], f"--runtime {runtime}")
+
+    def make(path: Path) -> Network:
+        if runtime == "onnxruntime":
+            return OnnxRuntimeNetwork(path, precision, device)
+        return OpenVinoNetwork(path, precision, device)
+
     if exported is not None:
         check_export(exported, checkpoint)
-        return make(Path(exported), precision, device)
+        return make(Path(exported))
     with tempfile.TemporaryDirectory(prefix="bevmod-export-") as folder:
         path = Path(folder) / "model.onnx"
         export_onnx(checkpoint, path)
-        return make(path, precision, device)
+        return make(path)
 
 
 def finite(logits: Tensor) -> Tensor:

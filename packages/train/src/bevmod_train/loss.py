@@ -103,7 +103,7 @@ class DepthLoss(torch.nn.Module):
         return torch.where(torch.isinf(pooled), torch.zeros_like(pooled), pooled)
 
     def forward(self, logits: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
-        target = self.targets(depth.float(), tuple(logits.shape[-2:]))
+        target = self.targets(depth.float(), (logits.shape[-2], logits.shape[-1]))
         first, step = self.centres[0], self.centres[1] - self.centres[0]
         position = (target - first) / step  # in bins, 0 at the first centre
         valid = (target > 0) & (position >= 0) & (position <= len(self.centres) - 1)

@@ -120,6 +120,7 @@ def _run(
     fractions = tuple(stored["loss_weights_from"]) if stored else train_set.prepared.positive_fractions()
     weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
     provenance = make_provenance("train", config.to_dict(), inputs)
+    depth_supervision = _depth_supervision(config, train_set)
     run = {
         "format": RUN_FORMAT,
         "config": config.to_dict(),
@@ -129,7 +130,7 @@ def _run(
         "loss_weights_from": list(fractions),
         "loss_weights": weights.to_dict(),
         "initialisation": _initialisation(config),
-        "depth_supervision": _depth_supervision(config, train_set),
+        "depth_supervision": depth_supervision,
         "processes": processes.world,
         "device": str(processes.device),
         "provenance": provenance,
@@ -144,7 +145,7 @@ def _run(
         flow_settings=dict(flow.config),
         train_drives=tuple(split["train"]),
         val_drives=tuple(split["val"]),
-        depth_supervision=run["depth_supervision"],
+        depth_supervision=depth_supervision,
         train_config=config.to_dict(),
         provenance=provenance,
     )
@@ -248,7 +249,7 @@ def _parts(
     optimizer = build_optimizer(list(model.parameters()), config)
     amp_dtype = _amp_dtype(config, processes.device)
     if amp_dtype == torch.bfloat16:  # the oneDNN and cuDNN kernels that make bf16 fast want channels-last memory
-        net.to(memory_format=torch.channels_last)
+        net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
     val_share = Subset(val_set, range(processes.rank, len(val_set), processes.world))
     return Parts(
         config=config,
