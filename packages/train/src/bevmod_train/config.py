@@ -78,7 +78,7 @@ class TrainConfig:
     zoom: float = 0.0  # focal length times a factor in [1 - zoom, 1 + zoom], P told (views "ipm", "lift" only)
     seed: int = 0
     workers: int = 2  # processes that prepare the samples once, before the first epoch; changes speed, not results
-    threads: int = 0  # CPU only: torch's intra-op threads per process; 0 = the usable CPUs left over by the workers
+    threads: int = 0  # CPU only: torch's intra-op threads per process; 0 = the usable CPUs over the processes
     device: str = "auto"
     pretrained: str | None = None  # a torchvision resnet18 state-dict file; None trains from scratch
 
