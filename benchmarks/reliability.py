@@ -463,8 +463,9 @@ def _(work: Work) -> None:
         names: list[str] = []
         f.visititems(lambda name, obj: names.append(name) if isinstance(obj, h5py.Dataset) and obj.ndim >= 3 else None)
         check(bool(names), "no flow field found in the cache")
-        field = f[names[0]]
-        field[...] = np.asarray(field[()]) + np.ones((), field.dtype)
+        for name in names:  # every drive's, so that the drives eval scores (the validation drive) are damaged too
+            field = f[name]
+            field[...] = np.asarray(field[()]) + np.ones((), field.dtype)
     run = damaged.parent / "run"
     one_line(bevmod("train", work.labels, damaged, "--out", run, *TINY, "--epochs", 1), "damaged flow field")
     check(not (run / "last.pt").exists(), "the run wrote a checkpoint")

@@ -124,6 +124,13 @@ def test_unreadable_or_absent_weight_files_are_input_errors(tmp_path):
         load_imagenet(model, garbage)
 
 
-def test_imagenet_weights_need_torchvisions_width():
-    with pytest.raises(ConfigError, match="encoder_width 64"):
-        load_imagenet(build_model(light_config()), "unused.pth")
+def test_imagenet_weights_need_torchvisions_width_and_the_file_is_checked_first(tmp_path):
+    narrow = build_model(light_config())
+    weights = tmp_path / "weights.pth"
+    write_state_dict(weights, (), None)
+    with pytest.raises(ConfigError, match=r"weights.pth: ImageNet weights need encoder_width 64"):
+        load_imagenet(narrow, weights)
+    garbage = tmp_path / "garbage.pth"
+    garbage.write_bytes(b"not a torch file")
+    with pytest.raises(InputError, match="garbage.pth: not a readable torch file"):  # the file's fault comes first
+        load_imagenet(narrow, garbage)

@@ -245,3 +245,16 @@ def test_workers_are_the_usable_cpus_by_default_and_never_more_than_the_drives(t
     assert one.workers == 1
     two = generate(tmp_path / "two", SynthConfig(drives=2, frames=2, image_size=(32, 16), write_velodyne=False))
     assert two.workers == min(len(os.sched_getaffinity(0)), 2)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_full_disk_is_one_line_naming_the_output_and_leaves_no_drive_half_written(workers):
+    from bevmod_core.testing import small_filesystem
+
+    config = SynthConfig(drives=2, frames=8, seed=5, image_size=(248, 75))  # Velodyne scans of about 0.5 MB each
+    with small_filesystem(1 << 20) as disk:
+        with pytest.raises(InputError, match="no space left on the device") as caught:
+            generate(disk / "kitti", config, workers=workers)
+        assert "\n" not in str(caught.value) and str(disk / "kitti") in str(caught.value)
+        assert not list((disk / "kitti").rglob("ground_truth.json"))  # no drive looks complete
+        assert not list((disk / "kitti").rglob("*.partial"))  # nor is a partial one left taking the space

@@ -140,7 +140,11 @@ def generate(
         calib = write_calibration(date_dir)
         workers = min(workers or usable_cpus(), max(len(todo), 1))
         job = partial(_write_drive, date_dir, calib, config)
-        written = run_jobs(job, todo, workers, progress, lambda number: date_dir / drive_name(number))
+        try:
+            written = run_jobs(job, todo, workers, progress, lambda number: date_dir / drive_name(number))
+        except BaseException:  # the workers have stopped; a drive is redone whole, so a partial one only takes space
+            _remove_partials(date_dir)
+            raise
     drives = sorted(kept + written, key=lambda d: d.name)
     return SynthSummary(out_root, drives, workers)
 
@@ -263,7 +267,8 @@ def _write_frames(
         vis.record(f, scene, camera, invert(T_map_cam), T_velo_maps[f], shot)
         if config.write_velodyne:
             scan = velodyne.scan(scene.T_map_imu[f], prims, scene.ground, scene.texture_seed, (config.seed, number, f))
-            scan.tofile(folder / "velodyne_points" / "data" / f"{f:010d}.bin")
+            # Through a file object: ndarray.tofile reports a full disk as a short write without errno.
+            (folder / "velodyne_points" / "data" / f"{f:010d}.bin").write_bytes(scan.tobytes())
         if config.write_flow and previous is not None:
             flow, valid = flow_ground_truth(camera, scene, f, previous, shot, T_imu_cam, rays)
             write_flo(folder / "flow" / f"{f:010d}.flo", flow)
