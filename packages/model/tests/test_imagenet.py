@@ -132,5 +132,5 @@ def test_imagenet_weights_need_torchvisions_width_and_the_file_is_checked_first(
         load_imagenet(narrow, weights)
     garbage = tmp_path / "garbage.pth"
     garbage.write_bytes(b"not a torch file")
-    with pytest.raises(InputError, match="garbage.pth: not a readable torch file"):  # the file's fault comes first
+    with pytest.raises(InputError, match=r"garbage\.pth: not a readable torch file"):  # the file's fault comes first
         load_imagenet(narrow, garbage)
