@@ -37,6 +37,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from bevmod_core.testing import CannotMountError, tmpfs
+
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # small tensors on shared cores
 TINY = ["--preset", "tiny", "--batch-size", "2", "--val-drives", "*_0002_sync", "--workers", "0"]
 DRIVE = "2011_09_26/2011_09_26_drive_0001_sync"
@@ -117,18 +119,11 @@ def lock_holders(folder: Path) -> bool:
 @contextlib.contextmanager
 def small_disk(size_bytes: int, read_only: bool = False) -> Iterator[Path]:
     """A tmpfs of ``size_bytes`` on a fresh folder (read-only if asked); CannotRunHereError where mounting is refused."""
-    folder = Path(tempfile.mkdtemp(prefix="bevmod-reliability-disk-"))
-    options = f"size={max(4, size_bytes // 1024)}k" + (",ro" if read_only else "")
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True)
-    if mounted.returncode:
-        folder.rmdir()
-        raise CannotRunHereError(f"cannot mount a small tmpfs here: {mounted.stderr.decode().strip()[:100]}")
     try:
-        yield folder
-    finally:
-        subprocess.run(["umount", "-l", str(folder)], capture_output=True)
-        with contextlib.suppress(OSError):
-            folder.rmdir()
+        with tmpfs(size_bytes, read_only, prefix="bevmod-reliability-disk-") as folder:
+            yield folder
+    except CannotMountError as exc:
+        raise CannotRunHereError(str(exc)) from None
 
 
 def grow(disk: Path, size: str) -> None:
