@@ -272,6 +272,15 @@ def second_writer(stage: str, args: Callable[[Work, Path], list[object]], out_na
         check(first.returncode == 0, f"the first run exited {first.returncode}: {last_lines(stderr)}")
 
 
+def file_in_the_way(stage: str, args: Callable[[Work, Path], list[object]], *needles: str) -> None:
+    @case(stage, "--out an existing file: one line, the file untouched")
+    def _(work: Work) -> None:
+        taken = work.folder() / "taken"
+        taken.write_text("mine")
+        one_line(bevmod(*args(work, taken)), *needles)
+        check(taken.read_text() == "mine", "the file was changed")
+
+
 def misplaced_output(stage: str, args: Callable[[Work, Path], list[object]], out_name: str) -> None:
     @case(stage, "--out on a read-only file system: one line")
     def _(work: Work) -> None:
@@ -318,14 +327,6 @@ def _(work: Work) -> None:
     one_line(bevmod("synth", out, "--size", "big"))
 
 
-@case("synth", "--out an existing file: one line, the file untouched")
-def _(work: Work) -> None:
-    taken = work.folder() / "taken"
-    taken.write_text("mine")
-    one_line(bevmod(*synth_args(work, taken)))
-    check(taken.read_text() == "mine", "the file was changed")
-
-
 @case("synth", "kill -9 while writing, then the same command: the drives of an uninterrupted run, byte for byte")
 def _(work: Work) -> None:
     out = work.folder() / "kitti"
@@ -336,6 +337,7 @@ def _(work: Work) -> None:
     check(tree_digest(out) == tree_digest(work.kitti), "the rerun's drives differ from the uninterrupted run's")
 
 
+file_in_the_way("synth", synth_args)
 second_writer("synth", synth_args, "kitti")
 misplaced_output("synth", synth_args, "kitti")
 full_disk("synth", synth_args, "kitti", 1 << 20, ("ground_truth.json",), needed=False)
@@ -633,14 +635,6 @@ def _(work: Work) -> None:
     one_line(bevmod(*work.eval(folder / "r"), "--threshold", 2))
 
 
-@case("eval", "--out an existing file: one line, the file untouched")
-def _(work: Work) -> None:
-    taken = work.folder() / "taken"
-    taken.write_text("mine")
-    one_line(bevmod(*work.eval(taken)), "is an existing file")
-    check(taken.read_text() == "mine", "the file was changed")
-
-
 @case("eval", "kill -9 while scoring: no report.json left; the same command writes the report")
 def _(work: Work) -> None:
     out = work.folder() / "report"
@@ -652,6 +646,7 @@ def _(work: Work) -> None:
     check((out / "report.json").is_file() and (out / "predictions.mcap").is_file(), "the rerun wrote no report")
 
 
+file_in_the_way("eval", eval_args, "is an existing file")
 second_writer("eval", eval_args, "report")
 misplaced_output("eval", eval_args, "report")
 full_disk("eval", eval_args, "report", 64 << 10, ("report.json", "report.md", "predictions.mcap"), needed=False)
@@ -683,14 +678,6 @@ def _(work: Work) -> None:
     check(not (out / "predictions.mcap").exists() and not (out / "objects.jsonl").exists(), "outputs were left")
 
 
-@case("predict", "--out an existing file: one line, the file untouched")
-def _(work: Work) -> None:
-    taken = work.folder() / "taken"
-    taken.write_text("mine")
-    one_line(bevmod(*work.predict(taken)), "is an existing file")
-    check(taken.read_text() == "mine", "the file was changed")
-
-
 @case("predict", "kill -9 while predicting: neither file left; the same command writes both")
 def _(work: Work) -> None:
     out = work.folder() / "pred"
@@ -703,6 +690,7 @@ def _(work: Work) -> None:
     check((out / "predictions.mcap").is_file() and (out / "objects.jsonl").is_file(), "the rerun wrote no outputs")
 
 
+file_in_the_way("predict", predict_args, "is an existing file")
 second_writer("predict", predict_args, "pred")
 misplaced_output("predict", predict_args, "pred")
 full_disk("predict", predict_args, "pred", 64 << 10, ("predictions.mcap", "objects.jsonl"))
