@@ -10,7 +10,8 @@
    times (inputs to probabilities): torch fp32 eager; bf16 autocast alone;
    bf16 autocast + channels_last (`--precision bf16`); torch.compile of both
    where it works on this CPU; the network exported to ONNX (`bevmod export`)
-   in ONNX Runtime fp32 and OpenVINO fp32 and bf16 (`--runtime`). Each
+   in ONNX Runtime fp32 and OpenVINO fp32, bf16 and int8 (`--runtime`; int8
+   calibrated on random inputs here: its IoU cost is `bevmod eval`'s). Each
    figure is the median of ``--rounds`` rounds taken in turns (others' load
    on a shared machine then blurs all alike), each the best of a few passes
    after a warm-up; the ratio is against fp32 eager of the same round set, and
@@ -49,7 +50,7 @@ from bevmod_core.errors import BevmodError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_model import OUTPUT_CHANNELS, BEVModNet, Checkpoint, ModelConfig, Predictor, TrainingRecord, build_model
-from bevmod_model.export import export_onnx
+from bevmod_model.export import example_inputs, export_onnx
 from bevmod_model.runtime import cpu_has_bf16
 
 CPU = torch.device("cpu")
@@ -116,13 +117,19 @@ def network_paths(
         compiled = predictor(precision=precision)
         compiled.net = torch.compile(compiled.net)  # compiled at its first call, the warm-up pass
         paths[name] = compiled.network
-    for runtime, precision in (("onnxruntime", "fp32"), ("openvino", "fp32"), ("openvino", "bf16")):
-        name = f"{runtime} {precision} (--runtime {runtime})"
-        if importlib.util.find_spec(runtime) is None:
-            problems[name] = f"{runtime} is not installed"
+    # int8's speed only: calibrated on random inputs (its IoU cost is `bevmod eval --precision int8`'s).
+    calibration = [dict(zip(("rgb", "motion", "P"), example_inputs(config, 2), strict=True))] * 4
+    runtimes = (("onnxruntime", "fp32"), ("openvino", "fp32"), ("openvino", "bf16"), ("openvino", "int8"))
+    for runtime, precision in runtimes:
+        name = f"{runtime} {precision} (--runtime {runtime}" + (" --precision int8)" if precision == "int8" else ")")
+        missing = [m for m in (runtime, "nncf" if precision == "int8" else runtime) if importlib.util.find_spec(m) is None]
+        if missing:
+            problems[name] = f"{missing[0]} is not installed"
             continue
         try:
-            paths[name] = predictor(precision=precision, runtime=runtime, exported=onnx_path).network
+            paths[name] = predictor(
+                precision=precision, runtime=runtime, exported=onnx_path, calibration=calibration
+            ).network
         except BevmodError as exc:  # e.g. OpenVINO on a CUDA device, ONNX Runtime without its CUDA provider
             problems[name] = exc.one_line()
     return paths, problems

@@ -187,6 +187,38 @@ def test_the_same_frames_at_another_precision_are_scored_beside(synthetic, train
     assert 0 < bf16.max_probability_difference < 0.1  # bfloat16 keeps 8 bits of mantissa: close, not equal
 
 
+@pytest.mark.skipif(
+    not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "openvino", "nncf")),
+    reason="openvino or nncf not installed (pip install 'bevmod-eval[int8]')",
+)
+def test_int8_is_calibrated_on_training_drives_and_scored_beside_fp32(synthetic, trained_run, random_checkpoints,
+                                                                       tmp_path, monkeypatch):  # fmt: skip
+    calibrated_on = []
+    frames = scoring.EvalFrames.__init__
+
+    def record(self, labels, flow, samples, config):
+        calibrated_on.append({s.drive for s in samples})
+        frames(self, labels, flow, samples, config)
+
+    monkeypatch.setattr(scoring.EvalFrames, "__init__", record)
+    config = dataclasses.replace(QUICK, runtime="openvino", precision="int8", compare_precisions=("fp32",))
+    report = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path, config)
+    assert calibrated_on[0] == {DRIVES[0]}  # its training drive; scored on the validation drive
+    result = next(iter(report.checkpoints.values()))
+    int8, fp32 = result.precisions
+    assert (int8.precision, int8.runtime, fp32.precision, fp32.runtime) == ("int8", "openvino", "fp32", "torch")
+    assert result.speed.precision == "int8" and result.speed.runtime == "openvino"
+    assert 0 < fp32.max_probability_difference < 0.2
+    assert "| int8 | openvino |" in (tmp_path / "report.md").read_text()
+    with pytest.raises(ConfigError, match="calibrates on frames of the checkpoint's training drives"):
+        evaluate([random_checkpoints["flow"]], synthetic.labels, synthetic.flow, tmp_path / "random", config)
+
+
+def test_int8_outside_openvino_is_refused():
+    with pytest.raises(ConfigError, match="int8 runs in OpenVINO only"):
+        dataclasses.replace(QUICK, precision="int8")
+
+
 def test_eval_needs_no_train_package():
     """`pip install packages/core packages/model packages/flow packages/eval` evaluates: nox's eval session has no train."""
     from importlib.metadata import requires

@@ -19,11 +19,18 @@ from bevmod_model.export import (
     check_export,
     export_onnx,
     inverse_3x3,
+    pooling_matrix,
     read_metadata,
     weights_digest,
 )
 from bevmod_model.runtime import cpu_has_bf16
-from bevmod_model.runtimes import OnnxRuntimeNetwork, OpenVinoNetwork, runtime_precision
+from bevmod_model.runtimes import (
+    QUANTIZED_TYPES,
+    OnnxRuntimeNetwork,
+    OpenVinoNetwork,
+    quantize_int8,
+    runtime_precision,
+)
 
 from .helpers import KITTI_P, KITTI_SIZE, inputs, light_config
 
@@ -36,6 +43,10 @@ needs_ort = pytest.mark.skipif(
 needs_openvino = pytest.mark.skipif(
     not HAS_EXPORTER or importlib.util.find_spec("openvino") is None,
     reason="openvino not installed (pip install 'bevmod-model[openvino]')",
+)
+needs_int8 = pytest.mark.skipif(
+    not HAS_EXPORTER or not all(importlib.util.find_spec(m) for m in ("openvino", "nncf")),
+    reason="openvino or nncf not installed (pip install 'bevmod-model[int8]')",
 )
 
 # The exportable variants of bevmod_train's table, as small random networks (lift with few bins: quicker to trace;
@@ -246,6 +257,72 @@ def test_openvino_bf16_runs_in_bf16_and_stays_close(exported):
     probabilities = torch.sigmoid(OpenVinoNetwork(path, "bf16", torch.device("cpu"))(rgb, motion, P)).numpy()
     difference = np.abs(probabilities - expected)
     assert 1e-4 < difference.max() < 0.05  # bf16 arithmetic (not fp32 in disguise), and close
+
+
+def calibration_of(config, batches: int = 4) -> list[dict]:
+    return [dict(zip(("rgb", "motion", "P"), inputs(config, batch=2, seed=100 + k), strict=True)) for k in range(batches)]
+
+
+def quantized_consumers(model) -> set[str]:
+    """The op types whose inputs an OpenVINO model quantizes (the consumers of its FakeQuantize nodes that read
+    values: ShapeOf reads the shape only)."""
+    consumers = {
+        target.get_node().get_type_name()
+        for op in model.get_ops()
+        if op.get_type_name() == "FakeQuantize"
+        for output in op.outputs()
+        for target in output.get_target_inputs()
+    }
+    return consumers - {"ShapeOf"}
+
+
+@needs_int8
+@pytest.mark.parametrize("variant", ["flow", "lift", "ipm"])
+def test_int8_quantizes_the_convolutions_and_leaves_the_geometry_in_float(exported, variant):
+    import openvino as ov
+
+    checkpoint, path = exported(variant)
+    model = ov.Core().read_model(str(path))
+    quantized = quantize_int8(model, calibration_of(checkpoint.config))
+    consumers = quantized_consumers(quantized)
+    assert {"Convolution", "ConvolutionBackpropData"} <= consumers <= QUANTIZED_TYPES  # no MatMul of rays, no sampling
+
+
+@needs_int8
+def test_openvino_int8_runs_int8_convolutions_and_stays_close(exported):
+    checkpoint, path = exported("flow")
+    network = OpenVinoNetwork(path, "int8", torch.device("cpu"), calibration_of(checkpoint.config))
+    executed = {
+        op.get_rt_info()["runtimePrecision"].astype(str)
+        for op in network.compiled.get_runtime_model().get_ops()
+        if op.get_rt_info()["layerType"].astype(str) == "Convolution"
+    }
+    assert {p.lower() for p in executed} & {"i8", "u8"}, executed
+    rgb, motion, P = inputs(checkpoint.config, batch=3, seed=7)
+    difference = np.abs(torch.sigmoid(network(rgb, motion, P)).numpy() - torch_probabilities(checkpoint, rgb, motion, P))
+    assert 1e-4 < difference.max() and difference.mean() < 0.02  # int8 arithmetic, and close on average
+
+
+def test_int8_is_openvinos_and_needs_calibration_frames(monkeypatch):
+    cpu = torch.device("cpu")
+    assert runtime_precision("openvino", "int8", cpu) == "int8"
+    for runtime in ("torch", "onnxruntime"):
+        with pytest.raises(ConfigError, match=f"int8 runs in OpenVINO only, not in {runtime}"):
+            runtime_precision(runtime, "int8", cpu)
+    if HAS_EXPORTER and all(importlib.util.find_spec(m) for m in ("openvino", "nncf")):
+        with pytest.raises(ConfigError, match="int8 needs calibration frames"):
+            Predictor(checkpoint_of("rgb"), "cpu", "int8", runtime="openvino")
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "nncf" else find_spec(name, *a))
+    with pytest.raises(MissingExtraError, match=r"pip install 'bevmod-model\[int8\]'"):
+        Predictor(checkpoint_of("rgb"), "cpu", "int8", runtime="openvino", calibration=calibration_of(light_config()))
+
+
+@pytest.mark.parametrize(("size", "out"), [(13, 5), (7, 25), (128, 100), (416, 80), (26, 26)])
+def test_the_exported_pooling_is_adaptive_average_pooling(size, out):
+    maps = torch.randn(2, 3, size, size + 3, generator=torch.Generator().manual_seed(size))
+    pooled = pooling_matrix(size, out) @ maps @ pooling_matrix(size + 3, out + 2).T
+    assert torch.allclose(pooled, torch.nn.functional.adaptive_avg_pool2d(maps, (out, out + 2)), atol=1e-6)
 
 
 def test_each_runtime_takes_the_precisions_it_computes():

@@ -27,7 +27,11 @@ def eval_checkpoints(
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
     precision: Annotated[
         str,
-        typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native)."),
+        typer.Option(
+            "--precision",
+            help="fp32, bf16 (autocast + channels-last), auto (bf16 where native), or int8 with --runtime openvino "
+            "(quantized by NNCF on frames of the checkpoint's training drives; bevmod-model's int8 extra).",
+        ),
     ] = EvalConfig.precision,
     runtime: Annotated[
         str,
@@ -41,6 +45,9 @@ def eval_checkpoints(
         float | None,
         typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
     ] = None,
+    calibration_frames: Annotated[
+        int, typer.Option("--calibration-frames", help="Training-drive frames that --precision int8 calibrates on.")
+    ] = EvalConfig.calibration_frames,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Frames per forward pass while scoring.")] = 8,
     workers: Annotated[int, typer.Option("--workers", help="Data-loader processes preparing the inputs.")] = 0,
     classes: Annotated[
@@ -57,6 +64,7 @@ def eval_checkpoints(
         device=device,
         precision=precision,
         runtime=runtime,
+        calibration_frames=calibration_frames,
         threshold=threshold,
         batch_size=batch_size,
         workers=workers,

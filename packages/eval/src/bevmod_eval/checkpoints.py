@@ -10,6 +10,7 @@ a note in the report.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from bevmod_core.grid import BEVGrid, GridResampler
 from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig
 from bevmod_model import Checkpoint, Predictor, load_checkpoint
+from bevmod_model.runtimes import INT8, Calibration
 
 
 @dataclass
@@ -61,11 +63,13 @@ def open_checkpoint(
     precision: str,
     threshold: float | None,
     runtime: str = "torch",
+    calibration: Callable[[Checkpoint], Calibration] | None = None,
 ) -> Evaluated:
     """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
 
     ``runtime`` other than "torch" exports the network to a temporary ONNX file for that runtime
-    (`bevmod_model.runtimes`); the predictor's other steps stay the same.
+    (`bevmod_model.runtimes`); the predictor's other steps stay the same. ``calibration`` gives the batches
+    that precision int8 quantizes the network on.
     """
     checkpoint = load_checkpoint(path, map_location="cpu")
     record = checkpoint.record
@@ -96,7 +100,10 @@ def open_checkpoint(
         ) from None
     # The pipeline is timed with the flow the network learned from: the cache's settings (checked above).
     flow_function = FlowConfig.of_cache(flow.config).make_function() if checkpoint.config.motion == "flow" else None
-    predictor = Predictor(checkpoint, device, precision, flow_function, threshold, runtime=runtime)
+    batches = calibration(checkpoint) if precision == INT8 and calibration is not None else None
+    predictor = Predictor(checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches)
+    if batches:
+        notes.append(f"int8 calibrated on {sum(len(b['rgb']) for b in batches)} frames of its training drives")
     if threshold is not None:
         source = f"--threshold {threshold:g}"
     elif record.threshold_chosen_on:

@@ -52,11 +52,18 @@ from bevmod_eval.schema import (
     ShownFrameRecord,
     Speed,
 )
-from bevmod_eval.scoring import PrecisionCheck, precision_checks, predictions_file, score, shown_frames
+from bevmod_eval.scoring import (
+    PrecisionCheck,
+    calibration_frames,
+    precision_checks,
+    predictions_file,
+    score,
+    shown_frames,
+)
 from bevmod_eval.selection import CLASS_SETS, GroundTruth, choose_samples, scored_classes
 from bevmod_eval.speed import PIPELINE_STAGES, device_info, model_speed, pipeline_speed
 from bevmod_model.runtime import DEVICES, PRECISIONS, choose_device, cpu_has_bf16
-from bevmod_model.runtimes import RUNTIMES
+from bevmod_model.runtimes import INT8, RUNTIMES, runtime_precision
 
 
 @dataclass(frozen=True)
@@ -64,11 +71,12 @@ class EvalConfig:
     drives: tuple[str, ...] | None = None  # drive names or globs; None: the checkpoints' validation drives (or all)
     device: str = "auto"  # "auto" (CUDA when there is one), "cpu" or "cuda"
     precision: str = "auto"  # of the scored and timed network: "fp32", "bf16" or "auto" (bf16 where the hardware
-    # computes it natively: the IoU it costs is measured in every report, beside fp32)
+    # computes it natively: the IoU it costs is measured in every report, beside fp32); "int8" with runtime openvino
     runtime: str = "torch"  # of the scored and timed network: "torch", "onnxruntime" or "openvino" (exported to a
     # temporary ONNX file, bevmod_model.runtimes); the other precisions are compared in torch
     compare_precisions: tuple[str, ...] | None = None  # also scored, for the IoU they cost; None: fp32 and bf16 where
     # the hardware computes bf16 natively (elsewhere bf16 is emulated, slow and pointless to measure)
+    calibration_frames: int = 64  # of the checkpoint's training drives, that int8 quantizes the network on
     batch_size: int = 8
     workers: int = 0  # data-loader worker processes
     classes: str = "vehicles"  # ground-truth classes scored: "vehicles" (Car, Van, Truck; the paper's) or "all"
@@ -94,10 +102,14 @@ class EvalConfig:
             object.__setattr__(self, "compare_precisions", tuple(self.compare_precisions))
         if self.device not in DEVICES and not self.device.startswith("cuda:"):
             raise ConfigError(f"device {self.device!r} is not one of {', '.join(DEVICES)}")
-        if self.precision not in PRECISIONS or any(p not in PRECISIONS for p in self.compare_precisions or ()):
-            raise ConfigError(f"precisions must be among {', '.join(PRECISIONS)}")
         if self.runtime not in RUNTIMES:
             raise ConfigError(f"runtime {self.runtime!r} is not one of {', '.join(RUNTIMES)}")
+        if self.precision == INT8:
+            runtime_precision(self.runtime, self.precision, torch.device("cpu"))  # refused outside openvino
+        elif self.precision not in PRECISIONS or any(p not in PRECISIONS for p in self.compare_precisions or ()):
+            raise ConfigError(f"precisions must be among {', '.join(PRECISIONS)} (and int8 with --runtime openvino)")
+        if self.calibration_frames < 1:
+            raise ConfigError(f"calibration frames must be at least 1, got {self.calibration_frames}")
         if self.classes not in CLASS_SETS:
             raise ConfigError(f"classes {self.classes!r} is not one of {', '.join(CLASS_SETS)}")
         threshold_ok = self.threshold is None or 0 < self.threshold < 1
@@ -145,8 +157,11 @@ def evaluate(
         flow = stack.enter_context(FlowCacheReader(Path(flow_path)))
         check_pair(labels, flow)
         opened = [
-            open_checkpoint(Path(p), labels, flow, device, config.precision, config.threshold, config.runtime)
-            for p in checkpoints
+            open_checkpoint(
+                Path(p), labels, flow, device, config.precision, config.threshold, config.runtime,
+                calibration=calibration_frames(labels, flow, config.calibration_frames, config.batch_size),
+            )
+            for p in checkpoints  # fmt: skip
         ]
         evaluated = unique_names(opened)
         grid = common_grid(evaluated)
@@ -234,9 +249,11 @@ def _forget_earlier_report(out_dir: Path) -> None:
 
 def _precisions(item: Evaluated, summary: MetricsSummary, checks: list[PrecisionCheck]) -> list[PrecisionScore]:
     overall = summary.overall
+    predictor = item.predictor
     main = PrecisionScore(
-        item.predictor.precision, overall.moving_iou, overall.static_iou, overall.mean_iou_moving_static, 0.0
-    )
+        predictor.precision, overall.moving_iou, overall.static_iou, overall.mean_iou_moving_static, 0.0,
+        predictor.runtime,
+    )  # fmt: skip
     return [main, *(check.score() for check in checks)]
 
 

@@ -136,6 +136,7 @@ class PrecisionScore:
     static_iou: float | None
     mean_iou_moving_static: float | None
     max_probability_difference: float  # largest |p - p_reference| over every cell of every frame
+    runtime: str = "torch"  # the runtime it ran in (int8 runs in openvino)
 
 
 @dataclass(frozen=True)

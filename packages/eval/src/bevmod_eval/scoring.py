@@ -11,7 +11,7 @@ the IoU that speed costs beside the figures.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,13 +27,15 @@ from bevmod_core.labels import LabelsReader
 from bevmod_core.metrics import Confusion, mean_defined
 from bevmod_core.predictions import PredictionsWriter
 from bevmod_core.progress import Progress
-from bevmod_core.samples import Sample, SampleReaders
+from bevmod_core.errors import ConfigError
+from bevmod_core.samples import Sample, SampleReaders, usable_samples
 from bevmod_eval.checkpoints import Evaluated
 from bevmod_eval.figures import ShownFrame, choose_frames
 from bevmod_eval.metrics import BevMetrics
 from bevmod_eval.schema import PrecisionScore
 from bevmod_eval.selection import GroundTruth
-from bevmod_model import ModelConfig, Predictor, load_checkpoint
+from bevmod_model import Checkpoint, ModelConfig, Predictor, load_checkpoint
+from bevmod_model.runtimes import Calibration
 from bevmod_model.inputs import network_inputs
 
 
@@ -78,7 +80,32 @@ class PrecisionCheck:
             self.static.iou,
             mean_defined(self.moving.iou, self.static.iou),
             self.max_difference,
+            self.predictor.runtime,
         )
+
+
+def calibration_frames(
+    labels: LabelsReader, flow: FlowCacheReader, count: int, batch_size: int
+) -> Callable[[Checkpoint], Calibration]:
+    """For a checkpoint, batches of the inputs of ``count`` frames spread over its training drives: what int8
+    calibrates on. Training drives, so that the drives it is scored on stay unseen by every step."""
+
+    def batches(checkpoint: Checkpoint) -> Calibration:
+        record = checkpoint.record
+        trained = set(record.train_drives) if record.trained_on(labels.artifact_id) else set()
+        samples = [s for s in usable_samples(labels, flow) if s.drive in trained]
+        if not samples:
+            raise ConfigError(
+                "--precision int8 calibrates on frames of the checkpoint's training drives, and these labels hold "
+                "none of them",
+                labels.path,
+                hint="evaluate with the labels and flow cache it was trained on",
+            )
+        picked = sorted({round(i) for i in np.linspace(0, len(samples) - 1, min(count, len(samples)))})
+        frames = EvalFrames(labels, flow, [samples[i] for i in picked], checkpoint.config)
+        return list(DataLoader(frames, batch_size))
+
+    return batches
 
 
 def precision_checks(item: Evaluated, precisions: tuple[str, ...]) -> list[PrecisionCheck]:

@@ -19,13 +19,15 @@ mismatched pair (`check_export`): the model configuration, a digest of the
 weights, the training record (threshold and provenance included), the
 checkpoint it came from and the code and versions that exported it.
 
-Two changes for the exporter, of view transform "lift" only. Torch chooses
-its splat by looking at P's values, which a graph with P as an input cannot
-do: the export fixes the path (`ExportableLiftSplat`): the fast column splat
-for a level camera, with a guard that gives NaN for a P it does not fit, the
-general one for a pitched camera. And the inverse of P's 3x3 part is
-decomposed into adjugate / determinant (`inverse_3x3`: ONNX has no matrix
-inverse). Both give torch's results.
+Three changes for the exporter, each giving torch's results. The learned
+view transform's adaptive pooling becomes two products with constant
+matrices (`ExportableResampleToBEV`: the exporter's own decomposition is slow
+in the runtimes). In view transform "lift", torch chooses its splat by looking
+at P's values, which a graph with P as an input cannot do: the export fixes
+the path (`ExportableLiftSplat`): the fast column splat for a level camera,
+with a guard that gives NaN for a P it does not fit, the general one for a
+pitched camera. And the inverse of P's 3x3 part is decomposed into adjugate /
+determinant (`inverse_3x3`: ONNX has no matrix inverse).
 """
 
 from __future__ import annotations
@@ -51,10 +53,10 @@ from bevmod_core.grid import BEVGrid
 from bevmod_core.provenance import code_version, sha256_file, versions
 from bevmod_model import __version__
 from bevmod_model.checkpoint import Checkpoint, config_differences
-from bevmod_model.config import ModelConfig
+from bevmod_model.config import STRIDES, ModelConfig, downsampled
 from bevmod_model.model import BEVModNet
 from bevmod_model.record import TrainingRecord
-from bevmod_model.views import LiftSplat
+from bevmod_model.views import LiftSplat, ResampleToBEV
 
 EXPORT_FORMAT = "bevmod.onnx-export/1"
 INPUT_NAMES = ("rgb", "motion", "P")
@@ -254,11 +256,45 @@ def example_inputs(config: ModelConfig, batch: int) -> tuple[Tensor, Tensor | No
 
 
 def exportable(model: BEVModNet) -> BEVModNet:
-    """A float32 copy on the CPU in eval mode; its lift view transform, if any, an `ExportableLiftSplat`."""
+    """A float32 copy on the CPU in eval mode, its view transform one the runtimes run well (same weights)."""
     net = copy.deepcopy(model).float().cpu().eval().to(memory_format=torch.contiguous_format)  # type: ignore[call-overload]
+    # The same modules, weights and buffers; one method differs.
     if isinstance(net.view_transform, LiftSplat):
-        net.view_transform.__class__ = ExportableLiftSplat  # the same module, weights and buffers; one method differs
+        net.view_transform.__class__ = ExportableLiftSplat
+    elif isinstance(net.view_transform, ResampleToBEV):
+        net.view_transform.__class__ = ExportableResampleToBEV
+        net.view_transform.prepare(net.config.input_size)
     return net
+
+
+class ExportableResampleToBEV(ResampleToBEV):
+    """`ResampleToBEV` as two products with constant matrices, which is what adaptive average pooling is.
+
+    The exporter decomposes ``adaptive_avg_pool2d`` to a size that is not a factor of the input into gathers and
+    selects, which took most of the network's time in OpenVINO (70 of 110 ms of the paper's network in int8).
+    Pooling is separable: the mean over a window of rows and columns is ``A_rows @ map @ A_cols^T``, where row i
+    of ``A`` averages input positions floor(i n / m) .. ceil((i + 1) n / m) - 1, torch's windows. The matrices
+    are buffers made for the maps of one input size (`prepare`), so the graph holds them as constants.
+    """
+
+    def prepare(self, input_size: tuple[int, int]) -> None:
+        width, height = input_size
+        for k, (stride, (rows, cols)) in enumerate(zip(STRIDES, self.sizes, strict=True)):
+            h, w = downsampled((height, width), stride)
+            self.register_buffer(f"rows_{k}", pooling_matrix(h, rows), persistent=False)
+            self.register_buffer(f"cols_{k}", pooling_matrix(w, cols).T.contiguous(), persistent=False)
+
+    def forward(self, maps: list[Tensor], P: Tensor | None) -> list[Tensor]:
+        return [getattr(self, f"rows_{k}") @ m @ getattr(self, f"cols_{k}") for k, m in enumerate(maps)]
+
+
+def pooling_matrix(size: int, out: int) -> Tensor:
+    """(out, size): row i averages the inputs of adaptive average pooling's window i."""
+    matrix = torch.zeros(out, size)
+    for i in range(out):
+        start, end = (i * size) // out, -(-((i + 1) * size) // out)
+        matrix[i, start:end] = 1.0 / (end - start)
+    return matrix
 
 
 class ExportableLiftSplat(LiftSplat):

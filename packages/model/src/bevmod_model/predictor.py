@@ -14,8 +14,9 @@ validation drives) unless another is given.
 The network runs in a runtime: ``torch`` (the checkpoint's module), or the
 network exported to ONNX and run by ``onnxruntime`` or ``openvino``
 (`bevmod_model.runtimes`; ``exported`` names a file `bevmod export` made from
-this checkpoint, else it is exported to a temporary file). Every other step
-stays the same, so the runtime changes the network's arithmetic only.
+this checkpoint, else it is exported to a temporary file; ``openvino`` at
+precision ``int8`` quantizes it on the ``calibration`` batches). Every other
+step stays the same, so the runtime changes the network's arithmetic only.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from bevmod_core.flowcache import FLOW_DTYPE
 from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
-from bevmod_model.runtime import choose_device, inference, memory_format, resolve_precision
-from bevmod_model.runtimes import Network, open_network, runtime_precision
+from bevmod_model.runtime import choose_device, inference, memory_format
+from bevmod_model.runtimes import Calibration, Network, open_network, runtime_precision
 
 FlowFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (previous RGB, RGB) -> (h, w, 2) flow
 
@@ -67,6 +68,7 @@ class Predictor:
         threshold: float | None = None,
         runtime: str = "torch",
         exported: str | Path | None = None,
+        calibration: Calibration | None = None,
     ):
         self.checkpoint = checkpoint
         self.config = checkpoint.config
@@ -75,13 +77,12 @@ class Predictor:
         self.threshold = checkpoint.record.threshold if threshold is None else threshold
         self.runtime = runtime
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
+        self.precision = runtime_precision(runtime, precision, self.device)
         if runtime == "torch":
-            self.precision = resolve_precision(precision, self.device)
             net = checkpoint.model.to(self.device)
             self.net = net.to(memory_format=memory_format(self.precision)).eval()  # type: ignore[call-overload]
         else:
-            self.precision = runtime_precision(runtime, precision, self.device)
-            self.net = open_network(checkpoint, runtime, self.precision, self.device, exported)
+            self.net = open_network(checkpoint, runtime, self.precision, self.device, exported, calibration)
 
     @property
     def needs_previous(self) -> bool:

@@ -2,7 +2,9 @@
 
     torch        the checkpoint's own module (`bevmod_model.runtime`: fp32, or bf16 autocast + channels_last)
     onnxruntime  ONNX Runtime, fp32; CUDA where ``device`` is cuda and the CUDA provider is installed
-    openvino     OpenVINO on the CPU: fp32, or bf16 through its inference precision hint (AMX, AVX512-BF16)
+    openvino     OpenVINO on the CPU: fp32, or bf16 through its inference precision hint (AMX, AVX512-BF16), or
+                 int8: convolutions quantized after training by NNCF on calibration batches (`quantize_int8`),
+                 the other layers in bf16 where the CPU computes it, else f32
 
 Both take the file `bevmod_model.export.export_onnx` writes, checked against
 the checkpoint (`check_export`), or export the checkpoint to a temporary file
@@ -10,17 +12,19 @@ themselves. Inputs and outputs are torch tensors, so `bevmod_model.Predictor`
 keeps the one path (flow, inputs, sigmoid, IPM, threshold) for every runtime.
 The runtimes use as many threads as torch does, so that timings compare.
 
-onnxruntime and openvino are optional: ``pip install 'bevmod-model[onnx]'``
-or ``'bevmod-model[openvino]'``; without them, asking for one is one line
-naming the extra.
+onnxruntime, openvino and nncf are optional: ``pip install 'bevmod-model[onnx]'``,
+``'bevmod-model[openvino]'`` or ``'bevmod-model[int8]'``; without them, asking
+for one is one line naming the extra.
 """
 
 from __future__ import annotations
 
 import copy
+import logging
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -29,17 +33,27 @@ from torch import Tensor
 from bevmod_core.errors import ConfigError
 from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.export import INPUT_NAMES, check_export, example_inputs, export_onnx, require
-from bevmod_model.runtime import resolve_precision
+from bevmod_model.runtime import cpu_has_bf16, resolve_precision
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
 EXTRAS = {"onnxruntime": "onnx", "openvino": "openvino"}
+INT8 = "int8"  # a precision of runtime openvino only: the network quantized after training (`quantize_int8`)
 Network = Callable[[Tensor, Tensor | None, Tensor | None], Tensor]
+Calibration = Sequence[dict[str, Tensor]]  # batches of network inputs (rgb, motion, P) that int8 calibrates on
 
 
 def runtime_precision(runtime: str, precision: str, device: torch.device) -> str:
-    """``fp32`` or ``bf16`` for ``precision`` in ``runtime`` on ``device``; what a runtime cannot do is refused."""
+    """``fp32``, ``bf16`` or ``int8`` for ``precision`` in ``runtime`` on ``device``; what it cannot do is refused."""
     if runtime not in RUNTIMES:
         raise ConfigError(f"runtime {runtime!r} is not one of {', '.join(RUNTIMES)}")
+    if precision == INT8 and runtime != "openvino":
+        raise ConfigError(
+            f"--precision int8 runs in OpenVINO only, not in {runtime}", hint="use --runtime openvino --precision int8"
+        )
+    if runtime == "openvino" and device.type != "cpu":
+        raise ConfigError(f"--runtime openvino runs on the CPU here, not on {device}", hint="use --device cpu")
+    if precision == INT8:
+        return INT8
     resolved = resolve_precision(precision, device)
     if runtime == "onnxruntime" and resolved == "bf16":
         if precision == "auto":
@@ -48,25 +62,35 @@ def runtime_precision(runtime: str, precision: str, device: torch.device) -> str
             "--runtime onnxruntime runs the exported network in fp32",
             hint="use --precision fp32, or bf16 with --runtime openvino or torch",
         )
-    if runtime == "openvino" and device.type != "cpu":
-        raise ConfigError(f"--runtime openvino runs on the CPU here, not on {device}", hint="use --device cpu")
     return resolved
 
 
 def open_network(
-    checkpoint: Checkpoint, runtime: str, precision: str, device: torch.device, exported: str | Path | None = None
+    checkpoint: Checkpoint,
+    runtime: str,
+    precision: str,
+    device: torch.device,
+    exported: str | Path | None = None,
+    calibration: Calibration | None = None,
 ) -> Network:
     """``checkpoint``'s network in ``runtime`` (not "torch") at ``precision`` (resolved by `runtime_precision`).
 
     ``exported``: a file `bevmod export` made from this checkpoint (refused if it is another's); None exports the
-    checkpoint to a temporary file, removed once the runtime has read it.
+    checkpoint to a temporary file, removed once the runtime has read it. ``calibration``: what int8 calibrates on.
     """
     require(runtime, EXTRAS[runtime], f"--runtime {runtime}")
+    if precision == INT8:
+        require("nncf", "int8", "--precision int8")
+        if not calibration:
+            raise ConfigError(
+                "--precision int8 needs calibration frames to quantize the network on",
+                hint="bevmod eval takes them from the checkpoint's training drives",
+            )
 
     def make(path: Path) -> Network:
         if runtime == "onnxruntime":
             return OnnxRuntimeNetwork(path, precision, device)
-        return OpenVinoNetwork(path, precision, device)
+        return OpenVinoNetwork(path, precision, device, calibration)
 
     if exported is not None:
         check_export(exported, checkpoint)
@@ -125,20 +149,26 @@ class OnnxRuntimeNetwork:
 
 
 class OpenVinoNetwork:
-    """An exported network compiled by OpenVINO for the CPU, at fp32 or bf16 (its inference precision hint)."""
+    """An exported network compiled by OpenVINO for the CPU, at fp32, bf16 (its inference precision hint) or int8."""
 
     runtime = "openvino"
 
-    def __init__(self, path: Path, precision: str, device: torch.device):
+    def __init__(self, path: Path, precision: str, device: torch.device, calibration: Calibration | None = None):
         ov = require("openvino", "openvino", "--runtime openvino")
         core = ov.Core()
-        # Explicit f32: on a CPU with AMX OpenVINO would otherwise run bf16 of its own accord.
+        model = core.read_model(str(path))
+        if precision == INT8:
+            assert calibration, "int8 needs calibration batches"
+            model = quantize_int8(model, calibration)
+        # Explicit f32: on a CPU with AMX OpenVINO would otherwise run bf16 of its own accord. int8 runs the
+        # layers it does not quantize in bf16 where the CPU has it (faster than f32 there, measured by bench_speed).
+        in_bf16 = precision == "bf16" or (precision == INT8 and cpu_has_bf16())
         config = {
-            "INFERENCE_PRECISION_HINT": "bf16" if precision == "bf16" else "f32",
+            "INFERENCE_PRECISION_HINT": "bf16" if in_bf16 else "f32",
             "INFERENCE_NUM_THREADS": torch.get_num_threads(),
             "PERFORMANCE_HINT": "LATENCY",
         }
-        self.compiled = core.compile_model(core.read_model(str(path)), "CPU", config)
+        self.compiled = core.compile_model(model, "CPU", config)
         self.request = self.compiled.create_infer_request()
         self.names = [port.get_any_name() for port in self.compiled.inputs]
         self.precision, self.device = precision, device
@@ -148,6 +178,34 @@ class OpenVinoNetwork:
         return finite(
             torch.from_numpy(np.array(result[self.compiled.output(0)]))
         )  # a copy: the request reuses its buffer
+
+
+def quantize_int8(model: Any, calibration: Calibration) -> Any:
+    """An OpenVINO model with its convolutions in int8: NNCF's post-training quantization on ``calibration``.
+
+    Weights per channel, activations per tensor, ranges from the calibration batches. Only convolutions and
+    deconvolutions are quantized: the view transforms' geometry (rays from P, the IPM sampling grid, the splat's
+    depth weights) stays in float, as it does under bf16 autocast.
+    """
+    nncf = require("nncf", "int8", "--precision int8")
+    names = [port.get_any_name() for port in model.inputs]
+    data = [feed(names, b["rgb"], b.get("motion"), b["P"]) for b in calibration]
+    float_types = sorted({op.get_type_name() for op in model.get_ops()} - QUANTIZED_TYPES)
+    log = logging.getLogger("nncf")
+    level = log.level
+    log.setLevel(logging.ERROR)  # NNCF logs its steps and progress bars at INFO
+    try:
+        return nncf.quantize(
+            model,
+            nncf.Dataset(data),
+            subset_size=sum(len(d["rgb"]) for d in data),
+            ignored_scope=nncf.IgnoredScope(types=float_types, validate=False),
+        )
+    finally:
+        log.setLevel(level)
+
+
+QUANTIZED_TYPES = {"Convolution", "ConvolutionBackpropData", "GroupConvolution"}  # OpenVINO's op type names
 
 
 def probability_difference(checkpoint: Checkpoint, network: Network, batch: int = 2) -> float:
