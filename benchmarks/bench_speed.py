@@ -122,7 +122,9 @@ def network_paths(
     runtimes = (("onnxruntime", "fp32"), ("openvino", "fp32"), ("openvino", "bf16"), ("openvino", "int8"))
     for runtime, precision in runtimes:
         name = f"{runtime} {precision} (--runtime {runtime}" + (" --precision int8)" if precision == "int8" else ")")
-        missing = [m for m in (runtime, "nncf" if precision == "int8" else runtime) if importlib.util.find_spec(m) is None]
+        missing = [
+            m for m in (runtime, "nncf" if precision == "int8" else runtime) if importlib.util.find_spec(m) is None
+        ]
         if missing:
             problems[name] = f"{missing[0]} is not installed"
             continue

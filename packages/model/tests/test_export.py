@@ -260,7 +260,9 @@ def test_openvino_bf16_runs_in_bf16_and_stays_close(exported):
 
 
 def calibration_of(config, batches: int = 4) -> list[dict]:
-    return [dict(zip(("rgb", "motion", "P"), inputs(config, batch=2, seed=100 + k), strict=True)) for k in range(batches)]
+    return [
+        dict(zip(("rgb", "motion", "P"), inputs(config, batch=2, seed=100 + k), strict=True)) for k in range(batches)
+    ]
 
 
 def quantized_consumers(model) -> set[str]:
@@ -299,8 +301,10 @@ def test_openvino_int8_runs_int8_convolutions_and_stays_close(exported):
     }
     assert {p.lower() for p in executed} & {"i8", "u8"}, executed
     rgb, motion, P = inputs(checkpoint.config, batch=3, seed=7)
-    difference = np.abs(torch.sigmoid(network(rgb, motion, P)).numpy() - torch_probabilities(checkpoint, rgb, motion, P))
-    assert 1e-4 < difference.max() and difference.mean() < 0.02  # int8 arithmetic, and close on average
+    difference = np.abs(
+        torch.sigmoid(network(rgb, motion, P)).numpy() - torch_probabilities(checkpoint, rgb, motion, P)
+    )
+    assert difference.max() > 1e-4 and difference.mean() < 0.02  # int8 arithmetic, and close on average
 
 
 def test_int8_is_openvinos_and_needs_calibration_frames(monkeypatch):

@@ -156,12 +156,12 @@ def evaluate(
         labels = stack.enter_context(LabelsReader(Path(labels_path)))
         flow = stack.enter_context(FlowCacheReader(Path(flow_path)))
         check_pair(labels, flow)
+        calibration = calibration_frames(labels, flow, config.calibration_frames, config.batch_size)
         opened = [
             open_checkpoint(
-                Path(p), labels, flow, device, config.precision, config.threshold, config.runtime,
-                calibration=calibration_frames(labels, flow, config.calibration_frames, config.batch_size),
+                Path(p), labels, flow, device, config.precision, config.threshold, config.runtime, calibration
             )
-            for p in checkpoints  # fmt: skip
+            for p in checkpoints
         ]
         evaluated = unique_names(opened)
         grid = common_grid(evaluated)

@@ -247,7 +247,9 @@ def _precision_table(report: Report) -> str:
         for name, result in report.checkpoints.items()
         for i, score in enumerate(result.precisions)
     ]  # fmt: skip
-    return table(["checkpoint", "precision", "runtime", "mIoU", "moving IoU", "static IoU", "max |Δp|", "fps model b1"], rows)
+    return table(
+        ["checkpoint", "precision", "runtime", "mIoU", "moving IoU", "static IoU", "max |Δp|", "fps model b1"], rows
+    )
 
 
 def _grid_text(grid: dict[str, float]) -> str:

@@ -21,13 +21,13 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from bevmod_core.atomic import atomic_path
+from bevmod_core.errors import ConfigError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import BEVGrid
 from bevmod_core.labels import LabelsReader
 from bevmod_core.metrics import Confusion, mean_defined
 from bevmod_core.predictions import PredictionsWriter
 from bevmod_core.progress import Progress
-from bevmod_core.errors import ConfigError
 from bevmod_core.samples import Sample, SampleReaders, usable_samples
 from bevmod_eval.checkpoints import Evaluated
 from bevmod_eval.figures import ShownFrame, choose_frames
@@ -35,8 +35,8 @@ from bevmod_eval.metrics import BevMetrics
 from bevmod_eval.schema import PrecisionScore
 from bevmod_eval.selection import GroundTruth
 from bevmod_model import Checkpoint, ModelConfig, Predictor, load_checkpoint
-from bevmod_model.runtimes import Calibration
 from bevmod_model.inputs import network_inputs
+from bevmod_model.runtimes import Calibration
 
 
 class EvalFrames(Dataset):

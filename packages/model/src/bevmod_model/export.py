@@ -262,8 +262,10 @@ def exportable(model: BEVModNet) -> BEVModNet:
     if isinstance(net.view_transform, LiftSplat):
         net.view_transform.__class__ = ExportableLiftSplat
     elif isinstance(net.view_transform, ResampleToBEV):
-        net.view_transform.__class__ = ExportableResampleToBEV
-        net.view_transform.prepare(net.config.input_size)
+        resample = net.view_transform
+        resample.__class__ = ExportableResampleToBEV
+        assert isinstance(resample, ExportableResampleToBEV)
+        resample.prepare(net.config.input_size)
     return net
 
 
