@@ -307,6 +307,31 @@ def test_openvino_int8_runs_int8_convolutions_and_stays_close(exported):
     assert difference.max() > 1e-4 and difference.mean() < 0.02  # int8 arithmetic, and close on average
 
 
+@needs_int8
+def test_openvino_int8_of_lift_keeps_its_geometry_in_float32(exported):
+    checkpoint, path = exported("lift")
+    predictor = Predictor(checkpoint, "cpu", "int8", runtime="openvino", exported=path,
+                          calibration=calibration_of(checkpoint.config))  # fmt: skip
+    compiled = predictor.net.compiled  # type: ignore[union-attr]
+    assert compiled.get_property("INFERENCE_PRECISION_HINT").to_string() == "f32"
+    rgb, motion, P = inputs(checkpoint.config, batch=2, seed=7)
+    probabilities = predictor.network({"rgb": rgb, "motion": motion, "P": P}).numpy()
+    assert np.abs(probabilities - torch_probabilities(checkpoint, rgb, motion, P)).mean() < 0.02
+
+
+def test_openvino_keeps_the_geometry_of_ipm_and_lift_out_of_bf16():
+    cpu = torch.device("cpu")
+    for variant in ("ipm", "lift"):
+        config = checkpoint_of(variant).config
+        with pytest.raises(ConfigError, match="geometry in bf16") as caught:
+            runtime_precision("openvino", "bf16", cpu, config)
+        assert variant in caught.value.message
+        assert runtime_precision("openvino", "auto", cpu, config) == "fp32"
+        assert runtime_precision("openvino", "int8", cpu, config) == "int8"
+        assert runtime_precision("torch", "bf16", cpu, config) == "bf16"  # torch keeps the geometry in float32
+    assert runtime_precision("openvino", "bf16", cpu, checkpoint_of("flow").config) == "bf16"
+
+
 def test_int8_is_openvinos_and_needs_calibration_frames(monkeypatch):
     cpu = torch.device("cpu")
     assert runtime_precision("openvino", "int8", cpu) == "int8"

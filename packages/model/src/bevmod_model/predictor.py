@@ -77,7 +77,7 @@ class Predictor:
         self.threshold = checkpoint.record.threshold if threshold is None else threshold
         self.runtime = runtime
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
-        self.precision = runtime_precision(runtime, precision, self.device)
+        self.precision = runtime_precision(runtime, precision, self.device, checkpoint.config)
         if runtime == "torch":
             net = checkpoint.model.to(self.device)
             self.net = net.to(memory_format=memory_format(self.precision)).eval()  # type: ignore[call-overload]

@@ -4,7 +4,8 @@
     onnxruntime  ONNX Runtime, fp32; CUDA where ``device`` is cuda and the CUDA provider is installed
     openvino     OpenVINO on the CPU: fp32, or bf16 through its inference precision hint (AMX, AVX512-BF16), or
                  int8: convolutions quantized after training by NNCF on calibration batches (`quantize_int8`),
-                 the other layers in bf16 where the CPU computes it, else f32
+                 the other layers in bf16 where the CPU computes it, else f32. A view transform that computes
+                 cells from P (ipm, lift) keeps f32 in OpenVINO: bf16 is refused, int8 runs the rest in f32
 
 Both take the file `bevmod_model.export.export_onnx` writes, checked against
 the checkpoint (`check_export`), or export the checkpoint to a temporary file
@@ -32,6 +33,7 @@ from torch import Tensor
 
 from bevmod_core.errors import ConfigError
 from bevmod_model.checkpoint import Checkpoint
+from bevmod_model.config import ModelConfig
 from bevmod_model.export import INPUT_NAMES, check_export, example_inputs, export_onnx, require
 from bevmod_model.runtime import cpu_has_bf16, resolve_precision
 
@@ -40,10 +42,15 @@ EXTRAS = {"onnxruntime": "onnx", "openvino": "openvino"}
 INT8 = "int8"  # a precision of runtime openvino only: the network quantized after training (`quantize_int8`)
 Network = Callable[[Tensor, Tensor | None, Tensor | None], Tensor]
 Calibration = Sequence[dict[str, Tensor]]  # batches of network inputs (rgb, motion, P) that int8 calibrates on
+# View transforms that compute BEV cells from P. OpenVINO's bf16 hint computes every float layer in bf16, that
+# geometry included (torch keeps it in float32): in bf16 the lift splat's cells moved (moving IoU 9.6 -> 4 % on
+# the demo's test drives), so in OpenVINO these keep f32 for every layer that int8 does not quantize.
+GEOMETRIC_VIEWS = ("ipm", "lift")
 
 
-def runtime_precision(runtime: str, precision: str, device: torch.device) -> str:
-    """``fp32``, ``bf16`` or ``int8`` for ``precision`` in ``runtime`` on ``device``; what it cannot do is refused."""
+def runtime_precision(runtime: str, precision: str, device: torch.device, config: ModelConfig | None = None) -> str:
+    """``fp32``, ``bf16`` or ``int8`` for ``precision`` in ``runtime`` on ``device`` for a network of ``config``
+    (None: any); what it cannot do is refused."""
     if runtime not in RUNTIMES:
         raise ConfigError(f"runtime {runtime!r} is not one of {', '.join(RUNTIMES)}")
     if precision == INT8 and runtime != "openvino":
@@ -61,6 +68,14 @@ def runtime_precision(runtime: str, precision: str, device: torch.device) -> str
         raise ConfigError(
             "--runtime onnxruntime runs the exported network in fp32",
             hint="use --precision fp32, or bf16 with --runtime openvino or torch",
+        )
+    if runtime == "openvino" and resolved == "bf16" and config is not None and config.view_transform in GEOMETRIC_VIEWS:
+        if precision == "auto":
+            return "fp32"
+        raise ConfigError(
+            f"--runtime openvino --precision bf16 would compute view transform {config.view_transform!r}'s geometry "
+            "in bf16, which misplaces BEV cells",
+            hint="use --runtime torch --precision bf16 (geometry kept in float32), or openvino fp32 or int8",
         )
     return resolved
 
@@ -90,7 +105,8 @@ def open_network(
     def make(path: Path) -> Network:
         if runtime == "onnxruntime":
             return OnnxRuntimeNetwork(path, precision, device)
-        return OpenVinoNetwork(path, precision, device, calibration)
+        geometry = checkpoint.config.view_transform in GEOMETRIC_VIEWS
+        return OpenVinoNetwork(path, precision, device, calibration, keep_f32=geometry)
 
     if exported is not None:
         check_export(exported, checkpoint)
@@ -153,7 +169,14 @@ class OpenVinoNetwork:
 
     runtime = "openvino"
 
-    def __init__(self, path: Path, precision: str, device: torch.device, calibration: Calibration | None = None):
+    def __init__(
+        self,
+        path: Path,
+        precision: str,
+        device: torch.device,
+        calibration: Calibration | None = None,
+        keep_f32: bool = False,
+    ):
         ov = require("openvino", "openvino", "--runtime openvino")
         core = ov.Core()
         model = core.read_model(str(path))
@@ -161,8 +184,10 @@ class OpenVinoNetwork:
             assert calibration, "int8 needs calibration batches"
             model = quantize_int8(model, calibration)
         # Explicit f32: on a CPU with AMX OpenVINO would otherwise run bf16 of its own accord. int8 runs the
-        # layers it does not quantize in bf16 where the CPU has it (faster than f32 there, measured by bench_speed).
-        in_bf16 = precision == "bf16" or (precision == INT8 and cpu_has_bf16())
+        # layers it does not quantize in bf16 where the CPU has it (faster than f32 there, measured by bench_speed),
+        # unless ``keep_f32`` (a view transform's geometry, GEOMETRIC_VIEWS).
+        assert not (keep_f32 and precision == "bf16"), "runtime_precision refuses bf16 for these networks"
+        in_bf16 = precision == "bf16" or (precision == INT8 and cpu_has_bf16() and not keep_f32)
         config = {
             "INFERENCE_PRECISION_HINT": "bf16" if in_bf16 else "f32",
             "INFERENCE_NUM_THREADS": torch.get_num_threads(),
