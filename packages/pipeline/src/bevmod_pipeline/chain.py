@@ -90,8 +90,9 @@ class ChainConfig:
 
 
 # Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
-# Sized to the minutes they promise on 2 CPU cores: about 13 for the demo, under 60 for the reproduction.
-DEMO = ChainConfig(drives=80, val_drives=8, test_drives=8, frames=8, epochs=16)
+# Sized to the minutes they promise on 2 CPU cores: under 15 for the demo, under 60 for the reproduction. The demo
+# scores 32 test drives: its model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
+DEMO = ChainConfig(drives=80, val_drives=8, test_drives=32, frames=8, epochs=16)
 REPRODUCTION = ChainConfig(
     drives=162,
     val_drives=12,
