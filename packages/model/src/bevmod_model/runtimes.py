@@ -44,7 +44,7 @@ Network = Callable[[Tensor, Tensor | None, Tensor | None], Tensor]
 Calibration = Sequence[dict[str, Tensor]]  # batches of network inputs (rgb, motion, P) that int8 calibrates on
 # View transforms that compute BEV cells from P. OpenVINO's bf16 hint computes every float layer in bf16, that
 # geometry included (torch keeps it in float32): in bf16 the lift splat's cells moved (the demo's depth model in
-# int8 with the rest in bf16: moving IoU 9.6 -> 4.0 % on its test drives), so in OpenVINO these keep f32 for every
+# int8 with the rest in bf16: moving IoU 9.6 -> 4.0 % on 8 test drives), so in OpenVINO these keep f32 for every
 # layer that int8 does not quantize.
 GEOMETRIC_VIEWS = ("ipm", "lift")
 
