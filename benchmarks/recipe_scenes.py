@@ -1,0 +1,106 @@
+"""The same training minutes spent on more scenes: drives x epochs at a fixed number of sample-steps.
+
+    python benchmarks/recipe_scenes.py data DIR                                 # about 10 minutes on 2 cores
+    python benchmarks/recipe_scenes.py run DIR base --drives 72                 # 16 epochs, the old demo's budget
+    python benchmarks/recipe_scenes.py run DIR scenes2x --drives 144 --set epochs=8
+    python benchmarks/recipe_scenes.py run DIR scenes4x --drives 288 --set epochs=4
+
+`data` makes, with `bevmod synth` at 621x188 (8 frames a drive, Velodyne
+scans), label (vehicles, with depth) and flow (the defaults):
+
+- a pool of 288 training drives of seed 7 (drives 1-144 and 185-328); a run
+  trains on the first ``--drives`` of them;
+- the validation drives 145-152 of seed 7, on which each run chooses its best
+  epoch and decision threshold;
+- the scored drives 153-184 of seed 1007 (224 frames): no run trains on them or
+  chooses anything on them. They are neither the demo's (seed 1000) nor the
+  reproduction's (seed 3021) test drives.
+
+`run` trains the `tiny` preset of `depth` (seed 0, 16 epochs unless `--set
+epochs=N`) with `TrainConfig` fields changed by `--set`, scores its best.pt
+on the scored drives with `bevmod eval`, and appends a line to
+DIR/results.jsonl and prints it: the validation figure, the scored drives'
+moving IoU, AP, mIoU and moving IoU per 10 m, minutes, the machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+from bench_model import machine
+from recipe import drive_names, pairs
+
+from bevmod_core.kitti import VEHICLE_CLASSES
+from bevmod_eval import EvalConfig, evaluate
+from bevmod_flow import FlowConfig, flow_cache
+from bevmod_label import LabelConfig, label_kitti
+from bevmod_train import preset, train
+
+SEED, SCORED_SEED = 7, 1007
+POOL = drive_names(1, 144) + drive_names(185, 144)
+VALIDATION = drive_names(145, 8)
+SCORED = drive_names(153, 32)
+
+
+def make_data(folder: Path, workers: int) -> None:
+    kitti = folder / "kitti"
+    for seed, first, drives in ((SEED, 1, 152), (SCORED_SEED, 153, 32), (SEED, 185, 144)):
+        command = ["bevmod", "synth", str(kitti), "--drives", str(drives), "--frames", "8", "--seed", str(seed),
+                   "--first-drive", str(first), "--size", "621x188", "--workers", str(workers)]  # fmt: skip
+        subprocess.run(command, check=True)
+    label_kitti(kitti, folder / "labels.mcap", LabelConfig(classes=VEHICLE_CLASSES), workers=workers)
+    flow_cache(folder / "labels.mcap", folder / "flow.h5", FlowConfig(), workers=workers)
+
+
+def run(folder: Path, name: str, drives: int, changes: dict) -> None:
+    split = folder / f"split-{drives}.json"
+    split.write_text(json.dumps({"train": POOL[:drives], "val": VALIDATION}, indent=1))
+    config = preset("tiny", "depth", split_file=str(split), seed=0, **{"epochs": 16, **changes})
+    labels, flow, out = folder / "labels.mcap", folder / "flow.h5", folder / "runs" / name
+    started = time.time()
+    summary = train(labels, flow, out, config, resume=(out / "state.pt").is_file())
+    minutes = (time.time() - started) / 60
+    eval_config = EvalConfig(drives=tuple(SCORED), predictions=False, compare_precisions=(), speed_iterations=2)
+    evaluate([out / "best.pt"], labels, flow, out / "scored", eval_config)
+    (scored,) = json.loads((out / "scored" / "report.json").read_text())["checkpoints"].values()
+    metrics = scored["metrics"]
+    row = {
+        "name": name, "drives": drives, "set": changes, "best": summary["best"], "train_minutes": round(minutes, 1),
+        "scored": {
+            "moving_iou": metrics["overall"]["moving_iou"],
+            "moving_ap": metrics["pr_curves"]["moving"]["average_precision"],
+            "miou": metrics["overall"]["mean_iou_moving_static"],
+            "moving_iou_per_range": [r["moving_iou"] for r in metrics["per_range"].values()],
+            "threshold": scored["threshold"],
+        },
+        "machine": machine(),
+    }  # fmt: skip
+    with open(folder / "results.jsonl", "a") as f:
+        f.write(json.dumps(row) + "\n")
+    print(json.dumps(row))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    data = commands.add_parser("data")
+    data.add_argument("folder", type=Path)
+    data.add_argument("--workers", type=int, default=2)
+    one = commands.add_parser("run")
+    one.add_argument("folder", type=Path)
+    one.add_argument("name")
+    one.add_argument("--drives", type=int, choices=range(1, len(POOL) + 1), metavar=f"1..{len(POOL)}", default=72)
+    one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a TrainConfig field")
+    args = parser.parse_args()
+    if args.command == "data":
+        make_data(args.folder, args.workers)
+    else:
+        run(args.folder, args.name, args.drives, pairs(args.set))
+
+
+if __name__ == "__main__":
+    main()
