@@ -90,12 +90,13 @@ class ChainConfig:
 
 
 # Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
-# Three times the drives of the recipe measured before, for a third of its epochs: a drive costs about a second to
-# make, label and flow, a training step costs the same per sample whether it saw it before or not, and on held-out
-# drives the same training minutes spread over more scenes scored better (benchmarks/recipe_scenes.py).
-# Sized to the minutes they promise on 2 CPU cores: under 15 for the demo, under 60 for the reproduction. The demo
-# scores 32 test drives: a model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
-DEMO = ChainConfig(drives=224, val_drives=8, test_drives=32, frames=8, epochs=5)
+# About three times the training drives they had before (the demo 192 instead of 72, the reproduction 450 instead of
+# 150), for a third of the epochs: a drive costs about a second to make, label and flow, a training step costs the
+# same per sample whether it saw it before or not, and on held-out drives the same training minutes spread over more
+# scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on 2 CPU cores: under 15 for
+# the demo (216 training drives took 14.9), under 60 for the reproduction. The demo scores 32 test drives: a model's
+# moving IoU on groups of 8 of them ranged from 8 to 30 %.
+DEMO = ChainConfig(drives=200, val_drives=8, test_drives=32, frames=8, epochs=5)
 REPRODUCTION = ChainConfig(
     drives=462,
     val_drives=12,
