@@ -7,46 +7,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 import bevmod_train
-from bevmod_cli.ui import err, out
+from bevmod_cli.ui import RichProgress, out
 from bevmod_core.errors import ConfigError
 from bevmod_train import PRESETS, RECOMMENDED, VARIANTS, load_run_config, preset
-
-
-class TrainBars:
-    """A `bevmod_train.progress.TrainProgress` drawn on stderr: epoch, step M/N, loss and samples per second."""
-
-    def __init__(self) -> None:
-        self._bars = Progress(
-            TextColumn("[progress.description]{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[status]}"),
-            TimeElapsedColumn(),
-            console=err,
-        )
-        self._tasks: dict[str, TaskID] = {}
-
-    def __enter__(self) -> TrainBars:
-        self._bars.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._bars.stop()
-
-    def start(self, key: str, description: str, total: int | None) -> None:
-        self._tasks[key] = self._bars.add_task(description, total=total, status="")
-
-    def advance(self, key: str, steps: int = 1) -> None:
-        self._bars.advance(self._tasks[key], steps)
-
-    def status(self, key: str, text: str) -> None:
-        self._bars.update(self._tasks[key], status=text)
-
-    def log(self, message: str) -> None:
-        self._bars.console.print(message, markup=False, highlight=False)
 
 
 def train(
@@ -139,7 +104,7 @@ def train(
         config, run_dir = preset(preset_name or "paper", variant or RECOMMENDED, **chosen, **speed), out_dir
 
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun, rank 0 speaks for the run
-    with TrainBars() as bars:
+    with RichProgress() as bars:
         progress = bars if main_process else None
         summary = bevmod_train.train(labels_mcap, flow_cache, run_dir, config, progress, resume=resume is not None)
     if not main_process:
