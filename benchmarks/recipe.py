@@ -96,6 +96,11 @@ def run(folder: Path, name: str, variant: str, training: str, changes: dict[str,
         "minutes": round((time.time() - started) / 60, 1), "load": os.getloadavg()[0],
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
     }  # fmt: skip
+    record(folder, row)
+
+
+def record(folder: Path, row: dict[str, Any]) -> None:
+    """One run's line: appended to DIR/results.jsonl, where the README's tables come from, and printed."""
     with open(folder / "results.jsonl", "a") as f:
         f.write(json.dumps(row) + "\n")
     print(json.dumps(row))

@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 from bench_model import machine
-from recipe import drive_names, pairs
+from recipe import drive_names, pairs, record
 
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_eval import EvalConfig, evaluate
@@ -79,9 +79,7 @@ def run(folder: Path, name: str, drives: int, changes: dict) -> None:
         },
         "machine": machine(),
     }  # fmt: skip
-    with open(folder / "results.jsonl", "a") as f:
-        f.write(json.dumps(row) + "\n")
-    print(json.dumps(row))
+    record(folder, row)
 
 
 def main() -> None:

@@ -94,8 +94,8 @@ class ChainConfig:
 # 150), for a third of the epochs: a drive costs about a second to make, label and flow, a training step costs the
 # same per sample whether it saw it before or not, and on held-out drives the same training minutes spread over more
 # scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on 2 CPU cores: under 15 for
-# the demo (216 training drives took 14.9), under 60 for the reproduction. The demo scores 32 test drives: a model's
-# moving IoU on groups of 8 of them ranged from 8 to 30 %.
+# the demo (it takes 10), under 60 for the reproduction (about 42). The demo scores 32 test drives: a model's moving
+# IoU on groups of 8 of them ranged from 8 to 30 %.
 DEMO = ChainConfig(drives=200, val_drives=8, test_drives=32, frames=8, epochs=5)
 REPRODUCTION = ChainConfig(
     drives=462,
