@@ -18,7 +18,8 @@ def test_label_the_real_sample(kitti_sample, tmp_path):
     assert result.returncode == 0, result.stderr
     assert f"wrote {out}: 1 drives, 108 frames (6 with images)" in result.stdout
     assert "Cyclist" in result.stdout and "Moving" in result.stdout  # the statistics table
-    assert "2011_09_26_drive_0001_sync" in result.stderr  # the drive's progress bar
+    assert "2011_09_26_drive_0001_sync" in result.stdout  # the drive's line
+    assert not result.stderr.strip()  # bars are drawn on a terminal only, and none is left behind
     info = bevmod("info", str(out))
     assert info.returncode == 0 and "bevmod.dataset" in info.stdout
 

@@ -19,7 +19,8 @@ def test_synth_then_info(tmp_path):
     result = bevmod("synth", str(tmp_path), "--drives", "2", "--frames", "3", "--size", "64x20", "--no-velodyne")
     assert result.returncode == 0, result.stderr
     assert f"wrote 2 drives under {tmp_path}" in result.stdout
-    assert "2011_09_26_drive_0002_sync" in result.stderr  # the drive's progress bar
+    assert "2011_09_26_drive_0002_sync" in result.stdout  # the drive's line
+    assert not result.stderr.strip()  # bars are drawn on a terminal only, and none is left behind
     info = bevmod("info", str(tmp_path), "--json")
     assert info.returncode == 0 and '"image_02_size": "64x20"' in info.stdout
     again = bevmod("synth", str(tmp_path), "--drives", "1", "--frames", "3", "--size", "64x20", "--no-velodyne")
