@@ -90,13 +90,13 @@ class ChainConfig:
 
 
 # Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
-# About three times the training drives they had before (the demo 192 instead of 72, the reproduction 450 instead of
-# 150), for a third of the epochs: a drive costs about a second to make, label and flow, a training step costs the
-# same per sample whether it saw it before or not, and on held-out drives the same training minutes spread over more
-# scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on 2 CPU cores: under 15 for
-# the demo (it takes 10), under 60 for the reproduction (about 42). The demo scores 32 test drives: a model's moving
-# IoU on groups of 8 of them ranged from 8 to 30 %.
-DEMO = ChainConfig(drives=200, val_drives=8, test_drives=32, frames=8, epochs=5)
+# More drives for fewer epochs than the recipe measured before (the demo 288 training drives x 4 epochs instead of
+# 72 x 16, the reproduction 450 x 5 instead of 150 x 14): a drive costs about a second to make, label and flow, a
+# training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
+# minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
+# 2 CPU cores: under 15 for the demo, under 60 for the reproduction (about 42). The demo scores 32 test drives: a
+# model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
+DEMO = ChainConfig(drives=296, val_drives=8, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
     drives=462,
     val_drives=12,
