@@ -106,18 +106,25 @@ def record(folder: Path, row: dict[str, Any]) -> None:
     print(json.dumps(row))
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    commands = parser.add_subparsers(dest="command", required=True)
-    data = commands.add_parser("data")
+def commands(doc: str | None) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
+    """The recipe benchmarks' command line: `data DIR [--workers N]` and `run DIR NAME [--set FIELD=VALUE]...`;
+    returns the parser and the `run` parser, for the benchmark's own options."""
+    parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    subparsers = parser.add_subparsers(dest="command", required=True)
+    data = subparsers.add_parser("data")
     data.add_argument("folder", type=Path)
     data.add_argument("--workers", type=int, default=2)
-    one = commands.add_parser("run")
+    one = subparsers.add_parser("run")
     one.add_argument("folder", type=Path)
     one.add_argument("name")
+    one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a TrainConfig field")
+    return parser, one
+
+
+def main() -> None:
+    parser, one = commands(__doc__)
     one.add_argument("--variant", default="depth")
     one.add_argument("--train", choices=sorted(TRAINING), default="many", dest="training")
-    one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a TrainConfig field")
     one.add_argument("--model", action="append", default=[], metavar="FIELD=VALUE", help="a ModelConfig field")
     args = parser.parse_args()
     if args.command == "data":

@@ -25,14 +25,13 @@ moving IoU, AP, mIoU and moving IoU per 10 m, minutes, the machine.
 
 from __future__ import annotations
 
-import argparse
 import json
 import subprocess
 import time
 from pathlib import Path
 
 from bench_model import machine
-from recipe import drive_names, pairs, record
+from recipe import commands, drive_names, pairs, record
 
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_eval import EvalConfig, evaluate
@@ -83,16 +82,8 @@ def run(folder: Path, name: str, drives: int, changes: dict) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    commands = parser.add_subparsers(dest="command", required=True)
-    data = commands.add_parser("data")
-    data.add_argument("folder", type=Path)
-    data.add_argument("--workers", type=int, default=2)
-    one = commands.add_parser("run")
-    one.add_argument("folder", type=Path)
-    one.add_argument("name")
+    parser, one = commands(__doc__)
     one.add_argument("--drives", type=int, choices=range(1, len(POOL) + 1), metavar=f"1..{len(POOL)}", default=72)
-    one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a TrainConfig field")
     args = parser.parse_args()
     if args.command == "data":
         make_data(args.folder, args.workers)
