@@ -91,20 +91,20 @@ class ChainConfig:
 
 # Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
 # More drives for fewer epochs than the recipe measured before (the demo 288 training drives x 4 epochs instead of
-# 72 x 16, the reproduction 450 x 5 instead of 150 x 14): a drive costs about a second to make, label and flow, a
+# 72 x 16, the reproduction 600 x 4 instead of 150 x 14): a drive costs about a second to make, label and flow, a
 # training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
 # minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
-# 2 CPU cores: under 15 for the demo, under 60 for the reproduction (about 42). The demo scores 32 test drives: a
+# 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (about 50). The demo scores 32 test drives: a
 # model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
 DEMO = ChainConfig(drives=296, val_drives=8, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
-    drives=462,
+    drives=612,
     val_drives=12,
     test_drives=24,
     frames=8,
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
-    epochs=5,
+    epochs=4,
 )
 
 
