@@ -9,10 +9,7 @@ Markdown's links resolved against the folder.
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 
 import cv2
 import matplotlib.image
@@ -20,20 +17,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from bevmod_cli.testing import bevmod, bevmod_ok
 from bevmod_train.config import preset
 from bevmod_train.run import train
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # small tensors on shared cores
-    command = [sys.executable, "-m", "bevmod_cli", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
-
-
-def run_ok(*args: str) -> subprocess.CompletedProcess[str]:
-    result = bevmod(*args)
-    assert result.returncode == 0, result.stderr
-    return result
 
 
 @pytest.fixture(scope="module")
@@ -41,9 +27,9 @@ def runs(tmp_path_factory):
     """Two synthetic drives, labelled, with flow; a `tiny` BEV run and a `tiny` front-view run, one epoch each."""
     folder = tmp_path_factory.mktemp("eval_cli")
     kitti, labels, flow = folder / "kitti", folder / "labels.mcap", folder / "flow.h5"
-    run_ok("synth", str(kitti), "--drives", "2", "--frames", "12", "--size", "414x125", "--no-velodyne")
-    run_ok("label", str(kitti), "--out", str(labels), "--workers", "1")
-    run_ok("flow", str(labels), "--out", str(flow), "--workers", "1")
+    bevmod_ok("synth", str(kitti), "--drives", "2", "--frames", "12", "--size", "414x125", "--no-velodyne")
+    bevmod_ok("label", str(kitti), "--out", str(labels), "--workers", "1")
+    bevmod_ok("flow", str(labels), "--out", str(flow), "--workers", "1")
     # Trained through the library (the train stage's own command is tested in test_train_cli.py).
     for name, variant, classes in (("tiny", "flow", "vehicles"), ("front", "front", "all")):
         config = preset(
@@ -55,7 +41,7 @@ def runs(tmp_path_factory):
 
 def test_eval_of_a_tiny_run_and_a_front_view_run_writes_a_report_others_can_open(runs):
     report_dir = runs / "report"
-    result = run_ok(
+    result = bevmod_ok(
         "eval",
         str(runs / "tiny" / "best.pt"),
         str(runs / "front" / "best.pt"),
@@ -95,7 +81,7 @@ def test_eval_of_a_tiny_run_and_a_front_view_run_writes_a_report_others_can_open
 
 def test_eval_refuses_labels_its_flow_cache_was_not_made_from(runs, tmp_path):
     other = tmp_path / "one_drive.mcap"
-    run_ok("label", str(runs / "kitti"), "--out", str(other), "--drives", "*_0001_sync", "--workers", "1")
+    bevmod_ok("label", str(runs / "kitti"), "--out", str(other), "--drives", "*_0001_sync", "--workers", "1")
     result = bevmod(
         "eval",
         str(runs / "tiny" / "best.pt"),

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from bevmod_cli.testing import bevmod
 from bevmod_core.foxglove import grid_layers
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model, save_checkpoint
@@ -20,12 +18,6 @@ pytestmark = pytest.mark.skipif(
     not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "onnxruntime")),
     reason="onnx, onnxscript or onnxruntime not installed (pip install 'bevmod-model[onnx]')",
 )
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=900,
-                          env=env)  # fmt: skip
 
 
 @pytest.fixture(scope="module")

@@ -10,14 +10,13 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from bevmod_cli.main import main
+from bevmod_cli.testing import bevmod, command
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.testing import small_filesystem
 from bevmod_flow import flow_cache
@@ -34,22 +33,10 @@ def labels(tmp_path_factory):
     return folder / "labels.mcap"
 
 
-@pytest.fixture
-def bevmod(monkeypatch, capsys):
-    def run(*args: str) -> tuple[int, str, str]:
-        monkeypatch.setattr(sys, "argv", ["bevmod", *args])
-        with pytest.raises(SystemExit) as exit_:
-            main()
-        captured = capsys.readouterr()
-        return exit_.value.code or 0, captured.out, captured.err
-
-    return run
-
-
-def test_a_killed_flow_resumes_to_the_uninterrupted_result_and_a_rerun_does_nothing(labels, tmp_path, bevmod):
+def test_a_killed_flow_resumes_to_the_uninterrupted_result_and_a_rerun_does_nothing(labels, tmp_path, bevmod_here):
     out = tmp_path / "flow.h5"
-    command = [sys.executable, "-m", "bevmod_cli", "flow", str(labels), "--out", str(out), "--workers", "2"]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    argv = command("flow", str(labels), "--out", str(out), "--workers", "2")
+    process = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300
     while not (tmp_path / "flow.h5.parts").exists() and process.poll() is None and time.monotonic() < deadline:
         time.sleep(0.002)
@@ -57,7 +44,7 @@ def test_a_killed_flow_resumes_to_the_uninterrupted_result_and_a_rerun_does_noth
     process.wait()
     assert not out.exists()
 
-    code, stdout, _ = bevmod("flow", str(labels), "--out", str(out), "--workers", "2")
+    code, stdout, _ = bevmod_here("flow", str(labels), "--out", str(out), "--workers", "2")
     assert code == 0 and stdout.startswith(f"wrote {out}: 23 frames of 1 drive") and "frames/s" in stdout
     flow_cache(labels, tmp_path / "reference.h5", workers=1)
     with FlowCacheReader(out) as a, FlowCacheReader(tmp_path / "reference.h5") as b:
@@ -65,13 +52,13 @@ def test_a_killed_flow_resumes_to_the_uninterrupted_result_and_a_rerun_does_noth
         for key in a.frames():
             np.testing.assert_array_equal(a.flow(*key), b.flow(*key))
     before = out.stat().st_mtime_ns
-    code, stdout, _ = bevmod("flow", str(labels), "--out", str(out))
+    code, stdout, _ = bevmod_here("flow", str(labels), "--out", str(out))
     assert code == 0 and "is up to date" in stdout and out.stat().st_mtime_ns == before
 
 
-def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod):
+def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod_here):
     out = tmp_path / "flow.h5"
-    assert bevmod("flow", str(labels), "--out", str(out), "--scale", "0.25")[0] == 0
+    assert bevmod_here("flow", str(labels), "--out", str(out), "--scale", "0.25")[0] == 0
     not_mcap = tmp_path / "notes.mcap"
     not_mcap.write_text("not an mcap")
     blocker = tmp_path / "file"
@@ -92,10 +79,12 @@ def test_user_errors_are_one_line_and_exit_1(labels, tmp_path, bevmod):
         (["flow", str(labels), "--out", str(out), "--shard", "1/2", "--merge"], "not both"),
     ]
     for args, message in cases:
-        code, _, stderr = bevmod(*args)
+        code, _, stderr = bevmod_here(*args)
         lines = stderr.strip().splitlines()
         assert code == 1 and len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], stderr
-    code, stdout, _ = bevmod("flow", str(labels), "--out", str(out), "--scale", "0.25", "--preset", "fast", "--force")
+    code, stdout, _ = bevmod_here(
+        "flow", str(labels), "--out", str(out), "--scale", "0.25", "--preset", "fast", "--force"
+    )
     assert code == 0 and stdout.startswith(f"wrote {out}")
 
 
@@ -108,23 +97,23 @@ def two_drives(tmp_path_factory):
     return folder / "labels.mcap"
 
 
-def test_shards_then_a_merge_make_the_cache_of_one_run(two_drives, tmp_path, bevmod):
+def test_shards_then_a_merge_make_the_cache_of_one_run(two_drives, tmp_path, bevmod_here):
     out = tmp_path / "flow.h5"
     flow = ["flow", str(two_drives), "--out", str(out), "--scale", "0.5"]
-    code, stdout, _ = bevmod(*flow, "--shard", "1/2")
+    code, stdout, _ = bevmod_here(*flow, "--shard", "1/2")
     assert code == 0 and stdout.startswith("shard 1/2: 11 frames of 1 drive in ") and "--merge" in stdout
     assert not out.exists()
-    code, _, stderr = bevmod(*flow, "--merge")
+    code, _, stderr = bevmod_here(*flow, "--merge")
     assert code == 1 and "cannot merge: 11 frames of 1 drive have no part yet" in stderr
-    assert bevmod(*flow, "--shard", "2/2", "--workers", "2")[0] == 0
-    code, stdout, _ = bevmod(*flow, "--merge")
+    assert bevmod_here(*flow, "--shard", "2/2", "--workers", "2")[0] == 0
+    code, stdout, _ = bevmod_here(*flow, "--merge")
     assert code == 0 and stdout.startswith(f"wrote {out}: 22 frames of 2 drives (0 computed, 22 from earlier")
-    assert bevmod("flow", str(two_drives), "--out", str(tmp_path / "one.h5"), "--scale", "0.5")[0] == 0
+    assert bevmod_here("flow", str(two_drives), "--out", str(tmp_path / "one.h5"), "--scale", "0.5")[0] == 0
     with FlowCacheReader(out) as a, FlowCacheReader(tmp_path / "one.h5") as b:
         assert a.artifact_id == b.artifact_id and a.frames() == b.frames()
         for key in a.frames():
             np.testing.assert_array_equal(a.flow(*key), b.flow(*key))
-    code, stdout, _ = bevmod(*flow, "--shard", "1/2")
+    code, stdout, _ = bevmod_here(*flow, "--shard", "1/2")
     assert code == 0 and "is up to date" in stdout
 
 
@@ -137,17 +126,17 @@ def _lock_held(lock: Path) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/locks").exists(), reason="needs /proc/locks to see the first run's lock")
-def test_a_second_concurrent_writer_is_refused(labels, tmp_path, bevmod):
+def test_a_second_concurrent_writer_is_refused(labels, tmp_path, bevmod_here):
     out = tmp_path / "flow.h5"
-    command = [sys.executable, "-m", "bevmod_cli", "flow", str(labels), "--out", str(out), "--workers", "1"]
-    first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    argv = command("flow", str(labels), "--out", str(out), "--workers", "1")
+    first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         deadline = time.monotonic() + 120
         while not _lock_held(tmp_path / "flow.h5.parts" / "lock"):
             assert first.poll() is None and time.monotonic() < deadline, "the first run never held its lock"
             time.sleep(0.001)
         os.kill(first.pid, signal.SIGSTOP)  # it holds the output: keep it there while the second one tries
-        code, _, stderr = bevmod("flow", str(labels), "--out", str(out))
+        code, _, stderr = bevmod_here("flow", str(labels), "--out", str(out))
         assert code == 1 and "another `bevmod flow` is writing this output" in stderr
         assert len(stderr.strip().splitlines()) == 1
     finally:
@@ -159,8 +148,7 @@ def test_a_second_concurrent_writer_is_refused(labels, tmp_path, bevmod):
 def test_a_full_disk_is_one_line_and_exit_1_not_a_crash(labels):
     with small_filesystem(1_000_000) as root:
         out = root / "flow.h5"
-        command = [sys.executable, "-m", "bevmod_cli", "flow", str(labels), "--out", str(out), "--workers", "2"]
-        result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        result = bevmod("flow", str(labels), "--out", str(out), "--workers", "2")
         errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
         assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
         assert len(errors) == 1 and result.stderr.strip().endswith(errors[0])  # progress lines above it, no more
@@ -168,12 +156,12 @@ def test_a_full_disk_is_one_line_and_exit_1_not_a_crash(labels):
         assert "it needs about" in errors[0] and not out.exists()
 
 
-def test_an_output_on_a_read_only_file_system_is_one_line(labels, bevmod):
+def test_an_output_on_a_read_only_file_system_is_one_line(labels, bevmod_here):
     with small_filesystem(1_000_000) as root:
         remount = subprocess.run(["mount", "-o", "remount,ro", str(root)], capture_output=True, text=True)
         if remount.returncode != 0:
             pytest.skip(f"cannot remount read-only: {remount.stderr.strip()[:120]}")
-        code, _, stderr = bevmod("flow", str(labels), "--out", str(root / "flow.h5"))
+        code, _, stderr = bevmod_here("flow", str(labels), "--out", str(root / "flow.h5"))
         lines = stderr.strip().splitlines()
         assert (
             code == 1

@@ -3,22 +3,14 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from bevmod_cli.testing import bevmod
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model, save_checkpoint
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=600,
-                          env=env)  # fmt: skip
 
 
 @pytest.fixture(scope="module")

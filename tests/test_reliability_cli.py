@@ -13,30 +13,15 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from bevmod_cli.testing import bevmod, bevmod_ok, command, environment
 from bevmod_core.testing import small_filesystem
 
-ENV = {**os.environ, "OMP_NUM_THREADS": "1"}  # small tensors on shared cores
 TRAIN_OPTIONS = ("--preset", "tiny", "--batch-size", "2", "--val-drives", "*_0002_sync", "--workers", "0")
-
-
-def command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "bevmod_cli", *args]
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(command(*args), capture_output=True, text=True, timeout=600, env=ENV)
-
-
-def ok(*args: str) -> subprocess.CompletedProcess[str]:
-    result = bevmod(*args)
-    assert result.returncode == 0, result.stderr
-    return result
 
 
 def error_line(result: subprocess.CompletedProcess[str]) -> str:
@@ -52,10 +37,10 @@ def inputs(tmp_path_factory) -> dict[str, Path]:
     """Two synthetic drives of 8 frames, labelled, with flow, and a finished one-epoch `tiny` run."""
     folder = tmp_path_factory.mktemp("reliability_cli")
     kitti, labels, flow, run = folder / "kitti", folder / "labels.mcap", folder / "flow.h5", folder / "run"
-    ok("synth", str(kitti), "--drives", "2", "--frames", "8", "--size", "248x75")
-    ok("label", str(kitti), "--out", str(labels), "--workers", "1")
-    ok("flow", str(labels), "--out", str(flow), "--workers", "1")
-    ok("train", str(labels), str(flow), "--out", str(run), *TRAIN_OPTIONS, "--epochs", "1")
+    bevmod_ok("synth", str(kitti), "--drives", "2", "--frames", "8", "--size", "248x75")
+    bevmod_ok("label", str(kitti), "--out", str(labels), "--workers", "1")
+    bevmod_ok("flow", str(labels), "--out", str(flow), "--workers", "1")
+    bevmod_ok("train", str(labels), str(flow), "--out", str(run), *TRAIN_OPTIONS, "--epochs", "1")
     return {"labels": labels, "flow": flow, "checkpoint": run / "best.pt", "folder": folder}
 
 
@@ -88,7 +73,9 @@ def wait_for(condition, process: subprocess.Popen, what: str) -> None:
 def test_a_second_run_on_the_same_output_is_refused_while_the_first_runs(inputs, tmp_path, stage):
     out = tmp_path / "out"
     args = stage_args(stage, inputs, out)
-    first = subprocess.Popen(command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    first = subprocess.Popen(
+        command(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment()
+    )
     try:
         wait_for(lambda: lock_held(out / ".lock"), first, "it held its lock")
         os.kill(first.pid, signal.SIGSTOP)  # it holds the output: keep it there while the second one tries
@@ -105,21 +92,22 @@ def test_a_second_run_on_the_same_output_is_refused_while_the_first_runs(inputs,
 def test_a_killed_train_is_finished_by_the_same_command_or_resumed(inputs, tmp_path):
     out = tmp_path / "run"
     args = stage_args("train", inputs, out, epochs=2)
-    first = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    first = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=environment())
     wait_for(lambda: (out / "run.json").exists(), first, "run.json was written")
     os.kill(first.pid, signal.SIGKILL)  # before its first epoch ends
     first.wait()
     assert not (out / "state.pt").exists()
     assert (
-        "status: stopped before its first epoch was saved: the same command, or --resume" in ok("info", str(out)).stdout
+        "status: stopped before its first epoch was saved: the same command, or --resume"
+        in bevmod_ok("info", str(out)).stdout
     )
 
-    second = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    second = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=environment())
     wait_for(lambda: (out / "state.pt").exists(), second, "epoch 1 was saved")  # restarted in place, then
     os.kill(second.pid, signal.SIGKILL)  # killed in epoch 2
     second.wait()
     assert "restarted" in (out / "log.txt").read_text()
-    assert "status: stopped after epoch 1 of 2: --resume continues it" in ok("info", str(out)).stdout
+    assert "status: stopped after epoch 1 of 2: --resume continues it" in bevmod_ok("info", str(out)).stdout
     assert error_line(bevmod(*args)).startswith(f"error: {out}: the output folder already holds a run (continue")
 
     resumed = bevmod("train", str(inputs["labels"]), str(inputs["flow"]), "--resume", str(out), "--workers", "0")
@@ -130,12 +118,12 @@ def test_a_killed_train_is_finished_by_the_same_command_or_resumed(inputs, tmp_p
 def test_a_killed_eval_leaves_no_report_and_the_rerun_writes_it(inputs, tmp_path):
     out = tmp_path / "report"
     args = stage_args("eval", inputs, out)
-    first = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    first = subprocess.Popen(command(*args), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=environment())
     wait_for(lambda: lock_held(out / ".lock"), first, "it held its lock")
     os.kill(first.pid, signal.SIGKILL)
     first.wait()
     assert not (out / "report.json").exists() and not (out / "predictions.mcap").exists()
-    ok(*args)
+    bevmod_ok(*args)
     assert (out / "report.json").is_file() and (out / "predictions.mcap").is_file()
 
 

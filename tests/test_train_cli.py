@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
-import sys
 
 import pytest
 
+from bevmod_cli.testing import bevmod
+
 DRIVE = "2011_09_26_drive_0001_sync"
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # small tensors on shared cores
-    command = [sys.executable, "-m", "bevmod_cli", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
 
 
 @pytest.fixture(scope="module")

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=300)
+from bevmod_cli.testing import bevmod
 
 
 def test_label_the_real_sample(kitti_sample, tmp_path):

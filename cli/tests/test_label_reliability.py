@@ -8,22 +8,18 @@ import re
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
+from bevmod_cli.testing import bevmod, command
 from bevmod_core.parts import PartsFolder
 from bevmod_core.testing import small_filesystem
 
 DATE = "2011_09_26"
 DRIVE = f"{DATE}_drive_0001_sync"
 OTHER = f"{DATE}_drive_0002_sync"
-
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def one_error_line(result: subprocess.CompletedProcess[str]) -> str:
@@ -182,8 +178,8 @@ def partial_of_a_worker(out: Path, process: subprocess.Popen[str], finished: int
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers through /proc")
 def test_kill_9_of_a_worker_is_one_line_and_the_rerun_resumes(long_drives, tmp_path):
     out = tmp_path / "x.mcap"
-    command = [sys.executable, "-m", "bevmod_cli", "label", str(long_drives), "--out", str(out), "--workers", "2"]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    argv = command("label", str(long_drives), "--out", str(out), "--workers", "2")
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pid, drive = partial_of_a_worker(out, process, finished=1)
     os.kill(pid, signal.SIGKILL)
     _, stderr = process.communicate(timeout=120)
@@ -196,8 +192,8 @@ def test_kill_9_of_a_worker_is_one_line_and_the_rerun_resumes(long_drives, tmp_p
 
 def test_a_second_concurrent_run_is_refused(long_drives, tmp_path):
     out = tmp_path / "x.mcap"
-    command = [sys.executable, "-m", "bevmod_cli", "label", str(long_drives), "--out", str(out), "--workers", "1"]
-    first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    argv = command("label", str(long_drives), "--out", str(out), "--workers", "1")
+    first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120
         while not list(out.with_name("x.mcap.parts").glob(".*.partial")) and time.monotonic() < deadline:

@@ -5,14 +5,9 @@ The library's checks of every option are in packages/synth/tests; here only that
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
-
-def bevmod(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "bevmod_cli", *args], capture_output=True, text=True, timeout=300)
+from bevmod_cli.testing import bevmod
 
 
 def test_synth_then_info(tmp_path):
