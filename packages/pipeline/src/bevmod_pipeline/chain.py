@@ -94,7 +94,7 @@ class ChainConfig:
 # 72 x 16, the reproduction 600 x 4 instead of 150 x 14): a drive costs about a second to make, label and flow, a
 # training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
 # minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
-# 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (about 50). The demo scores 32 test drives: a
+# 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (45). The demo scores 32 test drives: a
 # model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
 DEMO = ChainConfig(drives=296, val_drives=8, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
