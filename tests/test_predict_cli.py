@@ -8,7 +8,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from bevmod_cli.testing import bevmod
+from bevmod_cli.testing import bevmod, bevmod_ok
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model, save_checkpoint
 
@@ -23,8 +23,7 @@ def checkpoint(tmp_path_factory):
 
 def test_predict_on_the_real_kitti_drive(checkpoint, kitti_sample, tmp_path):
     drive = kitti_sample / "2011_09_26" / "2011_09_26_drive_0001_sync"
-    result = bevmod("predict", str(checkpoint), str(drive), "--out", str(tmp_path), "--threshold", "0.3")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("predict", str(checkpoint), str(drive), "--out", str(tmp_path), "--threshold", "0.3")
     assert "5 frames of 1 drive(s)" in result.stdout and "1 first frames without a predecessor" in result.stdout
     records = [json.loads(line) for line in (tmp_path / "objects.jsonl").read_text().splitlines()]
     assert [r["frame"] for r in records] == [1, 2, 3, 4, 5]  # the drive's images are frames 0-5

@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from bevmod_cli.testing import bevmod
+from bevmod_cli.testing import bevmod, bevmod_ok
 
 DRIVE = "2011_09_26_drive_0001_sync"
 
@@ -27,8 +27,7 @@ def inputs(kitti_sample, tmp_path_factory):
         ("label", str(folder / "kitti"), "--out", str(labels), "--workers", "1"),
         ("flow", str(labels), "--out", str(flow), "--workers", "1", "--scale", "0.5"),
     ):
-        result = bevmod(*args)
-        assert result.returncode == 0, result.stderr
+        bevmod_ok(*args)
     return labels, flow
 
 
@@ -49,15 +48,13 @@ def test_train_tiny_then_resume_the_finished_run(inputs, tmp_path):
         "--val-drives",
         "*_0002_sync",
     )
-    result = bevmod("train", labels, flow, "--out", str(run), *options, "--workers", "0", "--classes", "all")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("train", labels, flow, "--out", str(run), *options, "--workers", "0", "--classes", "all")
     assert result.stdout.startswith(f"completed: {run} after 1/1 epochs; validation moving IoU")
     assert "initialised from scratch" in result.stdout
     assert "epoch 1/1" in result.stderr and "samples/s" in result.stderr  # the bar and the log
     for name in ("run.json", "log.txt", "best.pt", "last.pt", "state.pt", "metrics.jsonl", "metrics.csv", "curves.png"):
         assert (run / name).is_file(), name
-    info = bevmod("info", str(run / "best.pt"))
-    assert info.returncode == 0, info.stderr
+    bevmod_ok("info", str(run / "best.pt"))
 
     again = bevmod("train", labels, flow, "--resume", str(run), "--workers", "0")
     assert again.returncode == 0 and again.stdout.startswith(f"completed: {run} after 1/1 epochs"), again.stderr

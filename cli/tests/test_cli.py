@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 
-from bevmod_cli.testing import bevmod
+from bevmod_cli.testing import bevmod, bevmod_ok
 
 
 def test_help_lists_the_commands():
@@ -23,8 +23,7 @@ def test_version():
 
 
 def test_info_of_the_real_sample(kitti_sample):
-    result = bevmod("info", str(kitti_sample), "--json")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("info", str(kitti_sample), "--json")
     drive = json.loads(result.stdout)["drives"]["2011_09_26_drive_0001_sync"]
     assert drive["frames"] == 108 and drive["image_02_frames"] == 6 and drive["image_02_size"] == "497x150"
     assert drive["tracklets"] == {"Car": 12, "Cyclist": 2, "Tram": 1}

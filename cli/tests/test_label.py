@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import shutil
 
-from bevmod_cli.testing import bevmod
+from bevmod_cli.testing import bevmod, bevmod_ok
 
 
 def test_label_the_real_sample(kitti_sample, tmp_path):
     out = tmp_path / "x.mcap"
-    result = bevmod("label", str(kitti_sample), "--out", str(out), "--workers", "1")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("label", str(kitti_sample), "--out", str(out), "--workers", "1")
     assert f"wrote {out}: 1 drives, 108 frames (6 with images)" in result.stdout
     assert "Cyclist" in result.stdout and "Moving" in result.stdout  # the statistics table
     assert "2011_09_26_drive_0001_sync" in result.stdout  # the drive's line
@@ -39,7 +38,6 @@ def test_info_counts_every_drive_of_a_labels_mcap(kitti_sample, tmp_path):
     shutil.copytree(date / "2011_09_26_drive_0001_sync", date / "2011_09_26_drive_0002_sync")
     out = tmp_path / "two.mcap"
     assert bevmod("label", str(root), "--out", str(out), "--workers", "1").returncode == 0
-    info = bevmod("info", str(out), "--json")
-    assert info.returncode == 0, info.stderr
+    info = bevmod_ok("info", str(out), "--json")
     tf = json.loads(info.stdout)["channels"]["/tf"]
     assert (tf["messages"], tf["channels"]) == (216, 2)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from bevmod_cli.testing import bevmod, command
+from bevmod_cli.testing import bevmod, bevmod_ok, command
 from bevmod_core.parts import PartsFolder
 from bevmod_core.testing import small_filesystem
 
@@ -86,8 +86,7 @@ def test_a_zero_byte_frame_is_one_line_and_skip_invalid_skips_its_drive(root, tm
     out = tmp_path / "x.mcap"
     line = one_error_line(bevmod("label", str(root), "--out", str(out)))
     assert f"{png}: frame is an empty file (0 bytes), not a PNG" in line
-    result = bevmod("label", str(root), "--out", str(out), "--skip-invalid")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("label", str(root), "--out", str(out), "--skip-invalid")
     assert f"wrote {out}: 1 drives" in result.stdout
     assert f"skipped {OTHER}: {png}: frame is an empty file" in result.stdout
     assert f"no Velodyne scans, labelled without depth: {DRIVE}" in result.stdout
@@ -134,15 +133,12 @@ def test_a_second_writer_is_refused(root, tmp_path):
 
 
 def test_shards_then_a_plain_run_print_the_artifact_of_one_run(root, tmp_path):
-    whole = bevmod("label", str(root), "--out", str(tmp_path / "whole.mcap"))
-    assert whole.returncode == 0, whole.stderr
+    whole = bevmod_ok("label", str(root), "--out", str(tmp_path / "whole.mcap"))
     out = tmp_path / "x.mcap"
     for k in (1, 2):
-        shard = bevmod("label", str(root), "--out", str(out), "--shard", f"{k}/2")
-        assert shard.returncode == 0, shard.stderr
+        shard = bevmod_ok("label", str(root), "--out", str(out), "--shard", f"{k}/2")
         assert f"shard {k}/2: 1 drives, 108 frames" in shard.stdout and not out.exists()
-    merged = bevmod("label", str(root), "--out", str(out), "--merge")
-    assert merged.returncode == 0, merged.stderr
+    merged = bevmod_ok("label", str(root), "--out", str(out), "--merge")
     artifact = re.search(r"artifact (\w+)", whole.stdout)[1]
     assert f"2 reused from earlier runs, artifact {artifact}" in merged.stdout
 
@@ -185,8 +181,7 @@ def test_kill_9_of_a_worker_is_one_line_and_the_rerun_resumes(long_drives, tmp_p
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 1
     assert f"while labelling drive {drive} (killed by SIGKILL" in the_error_line(stderr)
-    rerun = bevmod("label", str(long_drives), "--out", str(out), "--workers", "2")
-    assert rerun.returncode == 0, rerun.stderr
+    rerun = bevmod_ok("label", str(long_drives), "--out", str(out), "--workers", "2")
     assert "reused from earlier runs" in rerun.stdout and not out.with_name("x.mcap.parts").exists()
 
 

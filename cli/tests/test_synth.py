@@ -7,12 +7,11 @@ from __future__ import annotations
 
 import pytest
 
-from bevmod_cli.testing import bevmod
+from bevmod_cli.testing import bevmod, bevmod_ok
 
 
 def test_synth_then_info(tmp_path):
-    result = bevmod("synth", str(tmp_path), "--drives", "2", "--frames", "3", "--size", "64x20", "--no-velodyne")
-    assert result.returncode == 0, result.stderr
+    result = bevmod_ok("synth", str(tmp_path), "--drives", "2", "--frames", "3", "--size", "64x20", "--no-velodyne")
     assert f"wrote 2 drives under {tmp_path}" in result.stdout
     assert "2011_09_26_drive_0002_sync" in result.stdout  # the drive's line
     assert not result.stderr.strip()  # bars are drawn on a terminal only, and none is left behind
@@ -24,11 +23,9 @@ def test_synth_then_info(tmp_path):
 
 def test_a_rerun_keeps_the_drives_and_says_so(tmp_path):
     args = ["synth", str(tmp_path), "--drives", "2", "--frames", "2", "--size", "32x16", "--no-velodyne"]
-    first = bevmod(*args, "--workers", "2")
-    assert first.returncode == 0, first.stderr
+    first = bevmod_ok(*args, "--workers", "2")
     assert "(2 worker processes)" in first.stdout
-    again = bevmod(*args)
-    assert again.returncode == 0, again.stderr
+    again = bevmod_ok(*args)
     assert f"wrote 0 drives under {tmp_path}, kept 2 written before" in again.stdout
     assert again.stdout.count("kept (written before with these options)") == 2
 
