@@ -39,7 +39,7 @@ from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import LabelConfig, label_kitti
 from bevmod_synth.config import DATE
-from bevmod_train import preset, train
+from bevmod_train import TrainConfig, preset, train
 
 VALIDATION = (100, 57, 8, 20)  # seed, first drive, drives, frames
 TRAINING = {"long": (100, 1, 56, 20), "many": (300, 101, 213, 6)}
@@ -66,7 +66,9 @@ def make_data(folder: Path, workers: int) -> None:
 
 
 def parse_value(text: str) -> Any:
-    """`12` -> 12, `1.0` -> 1.0, `320,192` -> (320, 192), `mean` -> "mean"."""
+    """`12` -> 12, `1.0` -> 1.0, `320,192` -> (320, 192), `mean` -> "mean", `{"Van": 2}` -> {"Van": 2}."""
+    if text.startswith("{"):
+        return json.loads(text)
     if "," in text:
         return tuple(parse_value(part) for part in text.split(","))
     for kind in (int, float):
@@ -82,11 +84,7 @@ def pairs(items: list[str]) -> dict[str, Any]:
 
 
 def run(folder: Path, name: str, variant: str, training: str, changes: dict[str, Any], model: dict[str, Any]) -> None:
-    config = preset("tiny", variant, split_file=str(folder / f"split-{training}.json"), **changes)
-    if "grid_cell" in model:
-        model["grid"] = BEVGrid(cell=model.pop("grid_cell"))
-    if model:
-        config = config.with_changes(model=dataclasses.replace(config.model, **model))
+    config = with_model(preset("tiny", variant, split_file=str(folder / f"split-{training}.json"), **changes), model)
     out = folder / "runs" / name
     started = time.time()
     summary = train(folder / "labels.mcap", folder / "flow.h5", out, config, resume=(out / "state.pt").is_file())
@@ -97,6 +95,14 @@ def run(folder: Path, name: str, variant: str, training: str, changes: dict[str,
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
     }  # fmt: skip
     record(folder, row)
+
+
+def with_model(config: TrainConfig, model: dict[str, Any]) -> TrainConfig:
+    """``config`` with its ModelConfig fields in ``model`` changed (``grid_cell`` for the grid's cell)."""
+    model = dict(model)
+    if "grid_cell" in model:
+        model["grid"] = BEVGrid(cell=model.pop("grid_cell"))
+    return config.with_changes(model=dataclasses.replace(config.model, **model)) if model else config
 
 
 def record(folder: Path, row: dict[str, Any]) -> None:
@@ -118,6 +124,7 @@ def commands(doc: str | None) -> tuple[argparse.ArgumentParser, argparse.Argumen
     one.add_argument("folder", type=Path)
     one.add_argument("name")
     one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a TrainConfig field")
+    one.add_argument("--model", action="append", default=[], metavar="FIELD=VALUE", help="a ModelConfig field")
     return parser, one
 
 
@@ -125,7 +132,6 @@ def main() -> None:
     parser, one = commands(__doc__)
     one.add_argument("--variant", default="depth")
     one.add_argument("--train", choices=sorted(TRAINING), default="many", dest="training")
-    one.add_argument("--model", action="append", default=[], metavar="FIELD=VALUE", help="a ModelConfig field")
     args = parser.parse_args()
     if args.command == "data":
         make_data(args.folder, args.workers)

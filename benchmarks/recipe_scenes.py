@@ -17,7 +17,8 @@ scans), label (vehicles, with depth) and flow (the defaults):
   reproduction's (seed 3021) test drives.
 
 `run` trains the `tiny` preset of `depth` (seed 0, 16 epochs unless `--set
-epochs=N`) with `TrainConfig` fields changed by `--set`, scores its best.pt
+epochs=N`) with `TrainConfig` fields changed by `--set` and `ModelConfig`
+fields by `--model` (`--model lift_pooling=mean`), scores its best.pt
 on the scored drives with `bevmod eval`, and appends a line to
 DIR/results.jsonl and prints it: the validation figure, the scored drives'
 moving IoU, AP, mIoU and moving IoU per 10 m, minutes, the machine.
@@ -31,7 +32,7 @@ import time
 from pathlib import Path
 
 from bench_model import machine
-from recipe import commands, drive_names, pairs, record
+from recipe import commands, drive_names, pairs, record, with_model
 
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_eval import EvalConfig, evaluate
@@ -55,10 +56,11 @@ def make_data(folder: Path, workers: int) -> None:
     flow_cache(folder / "labels.mcap", folder / "flow.h5", FlowConfig(), workers=workers)
 
 
-def run(folder: Path, name: str, drives: int, changes: dict) -> None:
+def run(folder: Path, name: str, drives: int, changes: dict, model: dict) -> None:
     split = folder / f"split-{drives}.json"
     split.write_text(json.dumps({"train": POOL[:drives], "val": VALIDATION}, indent=1))
-    config = preset("tiny", "depth", split_file=str(split), seed=0, **{"epochs": 16, **changes})
+    config = preset("tiny", "depth", split_file=str(split), **{"epochs": 16, "seed": 0, **changes})
+    config = with_model(config, model)
     labels, flow, out = folder / "labels.mcap", folder / "flow.h5", folder / "runs" / name
     started = time.time()
     summary = train(labels, flow, out, config, resume=(out / "state.pt").is_file())
@@ -68,7 +70,7 @@ def run(folder: Path, name: str, drives: int, changes: dict) -> None:
     (scored,) = json.loads((out / "scored" / "report.json").read_text())["checkpoints"].values()
     metrics = scored["metrics"]
     row = {
-        "name": name, "drives": drives, "set": changes, "best": summary["best"], "train_minutes": round(minutes, 1),
+        "name": name, "drives": drives, "set": changes, "model": {k: str(v) for k, v in model.items()}, "best": summary["best"], "train_minutes": round(minutes, 1),
         "scored": {
             "moving_iou": metrics["overall"]["moving_iou"],
             "moving_ap": metrics["pr_curves"]["moving"]["average_precision"],
@@ -88,7 +90,7 @@ def main() -> None:
     if args.command == "data":
         make_data(args.folder, args.workers)
     else:
-        run(args.folder, args.name, args.drives, pairs(args.set))
+        run(args.folder, args.name, args.drives, pairs(args.set), pairs(args.model))
 
 
 if __name__ == "__main__":

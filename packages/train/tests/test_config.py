@@ -53,6 +53,11 @@ def test_refusals():
         preset("tiny", val_drives=("a",), split_file="split.json")
     with pytest.raises(ConfigError, match="unknown training configuration keys"):
         TrainConfig.from_dict({**preset("tiny").to_dict(), "momentum": 0.9})
+    for weights, variant in (({"Lorry": 2.0}, "depth"), ({"Van": 0.0}, "depth"), ({"Van": 2.0}, "front")):
+        with pytest.raises(ConfigError, match="class weights"):
+            preset("tiny", variant, class_weights=weights)
+    weighted = preset("tiny", class_weights={"Van": 2.0, "Truck": 2.0})
+    assert TrainConfig.from_dict(weighted.to_dict()) == weighted
 
 
 def test_ranger_or_adamw_with_their_schedules():

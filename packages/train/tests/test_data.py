@@ -145,6 +145,18 @@ def test_flipped_sample_mirrors_target_and_flow_and_keeps_the_camera(readers):
     assert (b["motion"][0, :, cols] * a["motion"][0, :, np.round(mirrored).astype(int)]).mean() < 0  # u's sign
 
 
+def test_class_weights_weigh_the_cells_of_their_class_and_flip_with_the_target(readers):
+    plain = frames(readers, small_config(jitter=0.0))
+    assert "cell_weight" not in plain[0]
+    weighted = frames(readers, small_config(jitter=0.0, class_weights={"Car": 3.0}))
+    flipped = frames(readers, small_config(jitter=0.0, class_weights={"Car": 3.0}, flip_probability=1.0), augment=True)
+    item = weighted[0]
+    cars = item["target"].bool().any(dim=0)  # the sample's vehicles are all cars
+    assert cars.sum() > 4 and set(item["cell_weight"][cars].tolist()) == {3.0}
+    assert set(item["cell_weight"][~cars].tolist()) == {1.0}
+    torch.testing.assert_close(flipped[(0, 0)]["cell_weight"], item["cell_weight"].flip(-1))
+
+
 def test_augmentation_depends_on_seed_epoch_and_index_only(readers):
     dataset = frames(readers, small_config(), augment=True)
     first, again = dataset[(1, 4)], dataset[(1, 4)]

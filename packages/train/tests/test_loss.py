@@ -33,6 +33,19 @@ def test_weighted_bce_against_its_formula():
     assert WeightedBCE(weights)(logits, target).item() == pytest.approx(expected / 4)
 
 
+def test_cell_weights_multiply_both_channels_of_their_cells():
+    weights = ChannelWeights.from_frequencies(("moving", "static"), (0.1, 0.3))
+    logits, target = torch.randn(2, 2, 3, 4), (torch.rand(2, 2, 3, 4) > 0.5).float()
+    cell_weight = torch.ones(2, 3, 4)
+    cell_weight[1, 2, 3] = 5.0
+    bce = WeightedBCE(weights)
+    per_cell = torch.stack([bce(logits[b : b + 1, :, i : i + 1, j : j + 1], target[b : b + 1, :, i : i + 1, j : j + 1])
+                            for b in range(2) for i in range(3) for j in range(4)])  # fmt: skip
+    per_cell[-1] *= 5.0  # cell (1, 2, 3), the last of the loop
+    assert bce(logits, target, cell_weight).item() == pytest.approx(per_cell.mean().item(), rel=1e-6)
+    assert bce(logits, target, torch.ones(2, 3, 4)).item() == pytest.approx(bce(logits, target).item())
+
+
 def test_iou_counter_sums_over_batches_and_leaves_an_empty_channel_undefined():
     counter = IoUCounter(2, torch.device("cpu"))
     logits = torch.tensor([[[[5.0, 5.0, -5.0]], [[-5.0, -5.0, -5.0]]]])

@@ -131,9 +131,9 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(three_drives, 
     calls = {"n": 0}
     original = WeightedBCE.forward
 
-    def diverging(self, logits, target):
+    def diverging(self, logits, target, cell_weight=None):
         calls["n"] += 1  # epoch 1: 5 training steps, 3 validation batches; then NaN
-        return original(self, logits, target) * (math.nan if calls["n"] > 8 else 1.0)
+        return original(self, logits, target, cell_weight) * (math.nan if calls["n"] > 8 else 1.0)
 
     monkeypatch.setattr(WeightedBCE, "forward", diverging)
     progress = Recorder()

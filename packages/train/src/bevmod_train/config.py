@@ -26,6 +26,7 @@ from typing import Any
 
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
+from bevmod_core.kitti import OBJECT_TYPES
 from bevmod_model import ModelConfig
 
 # name -> (motion input, head, view transform) of the model package's ModelConfig
@@ -67,6 +68,9 @@ class TrainConfig:
     precision: str = "auto"
     depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
     dice_weight: float = 0.0  # weight of a soft-Dice loss on the BEV output beside the BCE
+    # BCE weight multipliers for the cells of a class's objects (head "bev"), e.g. {"Van": 3, "Truck": 3}
+    # for rare classes; {}: every cell as the ENet weights have it (the presets; see README, "Loss")
+    class_weights: dict[str, float] = field(default_factory=dict)
     patience: int = 0  # stop after this many epochs without a better validation moving IoU; 0: never
     classes: str = "vehicles"  # "vehicles" (Car, Van, Truck; the paper's choice) or "all" labelled classes
     val_drives: tuple[
@@ -111,6 +115,14 @@ class TrainConfig:
             )
         if self.dice_weight < 0:
             raise ConfigError(f"dice weight must be >= 0, got {self.dice_weight}")
+        if self.class_weights:
+            unknown = sorted(set(self.class_weights) - set(OBJECT_TYPES))
+            if unknown or min(self.class_weights.values()) <= 0 or self.model.head != "bev":
+                raise ConfigError(
+                    f"class weights {self.class_weights} with head {self.model.head!r}",
+                    hint=f"weights > 0 for classes among {', '.join(OBJECT_TYPES)}, for head 'bev' only "
+                    "(the front-view labels have no class layer)",
+                )
         if not (self.lr > 0 and self.weight_decay >= 0 and self.grad_clip_norm >= 0 and 0 <= self.min_lr_factor <= 1):
             raise ConfigError(
                 f"need lr > 0, weight decay >= 0, grad clip >= 0, 0 <= min lr factor <= 1; got {self.lr}, "

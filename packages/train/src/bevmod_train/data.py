@@ -30,7 +30,7 @@ from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import VEHICLE_CLASSES
-from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader
+from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader, class_layer_value
 from bevmod_core.progress import Progress
 from bevmod_core.samples import Sample, SampleReaders
 from bevmod_model.inputs import network_inputs
@@ -104,6 +104,7 @@ class PreparedSamples:
     P: torch.Tensor  # (N, 3, 4) float32, projecting into the input
     target: torch.Tensor  # (N, 2, rows, cols) bool: moving, static
     depth: torch.Tensor  # (N, H, W) LiDAR depth per input pixel (camera z, m), 0 where no return
+    cell_weight: torch.Tensor | None = None  # (N, rows, cols) the BCE multiplier of config.class_weights per cell
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -127,6 +128,15 @@ class _RawSamples(Dataset):
         self.cameras: dict[str, CameraInfo] = {d: labels.camera(d) for d in {s.drive for s in samples}}
         self.classes = target_classes(config)
         self.resample = GridResampler(labels.grid, config.model.grid) if config.model.head == "bev" else None
+        self.class_weights = config.class_weights
+
+    def cell_weight(self, class_id: np.ndarray) -> np.ndarray:
+        """The BCE multiplier per model cell: a class's weight where most of the cell is that class's, else 1."""
+        assert self.resample is not None  # class weights are for head "bev" (TrainConfig checks)
+        weight = np.ones(self.model.grid.shape, np.float32)
+        for name, value in self.class_weights.items():
+            weight[self.resample(class_id == class_layer_value(name))] = value
+        return weight
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -143,8 +153,11 @@ class _RawSamples(Dataset):
             front = labels.front_view(s.drive, s.frame)
             target = [resize_mask(front == FRONT_VIEW_MOVING, size), resize_mask(front == FRONT_VIEW_STATIC, size)]
         else:
-            moving, static = labels.bev(s.drive, s.frame).of_classes(self.classes)
+            bev = labels.bev(s.drive, s.frame)
+            moving, static = bev.of_classes(self.classes)
             target = [self.resample(moving), self.resample(static)]
+            if self.class_weights:
+                item["cell_weight"] = torch.from_numpy(self.cell_weight(bev.class_id))
         item["target"] = torch.from_numpy(np.stack(target))
         depth = labels.depth(s.drive, s.frame) if labels.has_depth(s.drive, s.frame) else None
         item["depth"] = torch.from_numpy(
@@ -197,6 +210,7 @@ def prepare(
         P=tensors["P"],
         target=tensors["target"],
         depth=tensors["depth"],
+        cell_weight=tensors.get("cell_weight"),
     )
 
 
@@ -230,6 +244,8 @@ class FrameDataset(Dataset):
         }
         if p.motion is not None:
             item["motion"] = p.motion[number].float()
+        if p.cell_weight is not None:
+            item["cell_weight"] = p.cell_weight[number].float()
         rng = np.random.default_rng([self.config.seed, epoch, number]) if self.augment else None
         if rng is not None and rng.random() < self.config.flip_probability:
             item = flipped(item, model.head == "bev", model.motion)

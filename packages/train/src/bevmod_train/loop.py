@@ -66,7 +66,7 @@ def fit(p: Parts, start_epoch: int) -> str:
             batch = to_device(batch, device, p.amp_dtype)
             with autocast(device, p.amp_dtype):
                 logits, depth_logits = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_depth=True)
-                loss = p.criterion(logits, batch["target"])
+                loss = p.criterion(logits, batch["target"], batch.get("cell_weight"))
                 if p.config.dice_weight > 0:
                     loss = loss + p.config.dice_weight * soft_dice_loss(logits, batch["target"])
                 if p.depth_loss is not None and depth_logits is not None:

@@ -69,8 +69,13 @@ class WeightedBCE(torch.nn.Module):
         self.register_buffer("positive", torch.tensor(weights.positive, dtype=torch.float32).view(1, -1, 1, 1))
         self.register_buffer("negative", torch.tensor(weights.negative, dtype=torch.float32).view(1, -1, 1, 1))
 
-    def forward(self, logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, logits: torch.Tensor, target: torch.Tensor, cell_weight: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """``cell_weight`` (B, rows, cols), if given, multiplies every channel's weight of each cell."""
         weight = self.negative + (self.positive - self.negative) * target
+        if cell_weight is not None:
+            weight = weight * cell_weight.unsqueeze(1)
         return F.binary_cross_entropy_with_logits(logits.float(), target, weight=weight)
 
 

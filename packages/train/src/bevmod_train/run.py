@@ -349,6 +349,8 @@ def _log_setup(
             for name, w in run["loss_weights"].items()
         )
     )
+    if config.class_weights:
+        log("cells of " + ", ".join(f"{name} x{w:g}" for name, w in config.class_weights.items()) + " in the BCE")
 
 
 def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:

@@ -65,7 +65,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
     """A sample at the input size, mirrored about its principal point: images, flow (u negated), depth, target, P.
 
     ``item`` holds rgb (3, H, W), motion (flow (2, H, W) or the previous frame), depth (H, W), target (2, ...)
-    and P (3, 4) projecting into the input; a BEV target mirrors about x = 0, an image-plane one like the images.
+    and P (3, 4) projecting into the input, perhaps cell_weight (rows, cols); a BEV target and its cell weights
+    mirror about x = 0, an image-plane target like the images.
     """
     P = item["P"].double().numpy()
     cx = float(P[0, 2] / P[2, 2])
@@ -78,6 +79,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
     out["depth"] = torch.from_numpy(flip_about_principal_point(item["depth"].numpy(), cx, nearest=True))
     if bev_target:
         out["target"] = item["target"].flip(-1)
+        if "cell_weight" in item:
+            out["cell_weight"] = item["cell_weight"].flip(-1)
     else:
         mirrored = [flip_about_principal_point(t.numpy().view(np.uint8), cx, nearest=True) > 0 for t in item["target"]]
         out["target"] = torch.from_numpy(np.stack(mirrored))
