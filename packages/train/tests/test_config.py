@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -56,8 +57,9 @@ def test_refusals():
     for weights, variant in (({"Lorry": 2.0}, "depth"), ({"Van": 0.0}, "depth"), ({"Van": 2.0}, "front")):
         with pytest.raises(ConfigError, match="class weights"):
             preset("tiny", variant, class_weights=weights)
-    weighted = preset("tiny", class_weights={"Van": 2.0, "Truck": 2.0})
-    assert TrainConfig.from_dict(weighted.to_dict()) == weighted
+    weighted = preset("tiny", class_weights={"Van": 2.0, "Truck": 2})
+    assert weighted.class_weights == (("Van", 2.0), ("Truck", 2.0)) and hash(weighted) == hash(weighted)
+    assert TrainConfig.from_dict(json.loads(json.dumps(weighted.to_dict()))) == weighted
 
 
 def test_ranger_or_adamw_with_their_schedules():

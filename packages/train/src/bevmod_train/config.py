@@ -69,8 +69,9 @@ class TrainConfig:
     depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
     dice_weight: float = 0.0  # weight of a soft-Dice loss on the BEV output beside the BCE
     # BCE weight multipliers for the cells of a class's objects (head "bev"), e.g. {"Van": 3, "Truck": 3}
-    # for rare classes; {}: every cell as the ENet weights have it (the presets; see README, "Loss")
-    class_weights: dict[str, float] = field(default_factory=dict)
+    # for rare classes; empty: every cell as the ENet weights have it (the presets; see README, "Loss").
+    # Given as a dict or (name, weight) pairs, kept as pairs so that the configuration stays hashable.
+    class_weights: tuple[tuple[str, float], ...] = ()
     patience: int = 0  # stop after this many epochs without a better validation moving IoU; 0: never
     classes: str = "vehicles"  # "vehicles" (Car, Van, Truck; the paper's choice) or "all" labelled classes
     val_drives: tuple[
@@ -88,6 +89,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "val_drives", tuple(self.val_drives))
+        object.__setattr__(
+            self, "class_weights", tuple((str(k), float(v)) for k, v in dict(self.class_weights).items())
+        )
         choices = {
             "variant": VARIANTS,
             "precision": PRECISIONS,
@@ -116,10 +120,10 @@ class TrainConfig:
         if self.dice_weight < 0:
             raise ConfigError(f"dice weight must be >= 0, got {self.dice_weight}")
         if self.class_weights:
-            unknown = sorted(set(self.class_weights) - set(OBJECT_TYPES))
-            if unknown or min(self.class_weights.values()) <= 0 or self.model.head != "bev":
+            weights = dict(self.class_weights)
+            if not set(weights) <= set(OBJECT_TYPES) or min(weights.values()) <= 0 or self.model.head != "bev":
                 raise ConfigError(
-                    f"class weights {self.class_weights} with head {self.model.head!r}",
+                    f"class weights {weights} with head {self.model.head!r}",
                     hint=f"weights > 0 for classes among {', '.join(OBJECT_TYPES)}, for head 'bev' only "
                     "(the front-view labels have no class layer)",
                 )
@@ -154,7 +158,9 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         data = {f.name: getattr(self, f.name) for f in fields(self)}
-        data.update(model=self.model.to_dict(), val_drives=list(self.val_drives))
+        data.update(
+            model=self.model.to_dict(), val_drives=list(self.val_drives), class_weights=dict(self.class_weights)
+        )
         return data
 
     @classmethod

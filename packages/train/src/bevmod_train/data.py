@@ -134,7 +134,7 @@ class _RawSamples(Dataset):
         """The BCE multiplier per model cell: a class's weight where most of the cell is that class's, else 1."""
         assert self.resample is not None  # class weights are for head "bev" (TrainConfig checks)
         weight = np.ones(self.model.grid.shape, np.float32)
-        for name, value in self.class_weights.items():
+        for name, value in self.class_weights:
             weight[self.resample(class_id == class_layer_value(name))] = value
         return weight
 

@@ -350,7 +350,7 @@ def _log_setup(
         )
     )
     if config.class_weights:
-        log("cells of " + ", ".join(f"{name} x{w:g}" for name, w in config.class_weights.items()) + " in the BCE")
+        log("cells of " + ", ".join(f"{name} x{w:g}" for name, w in config.class_weights) + " in the BCE")
 
 
 def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
