@@ -194,8 +194,11 @@ def test_a_second_concurrent_run_is_refused(long_drives, tmp_path):
         while not list(out.with_name("x.mcap.parts").glob(".*.partial")) and time.monotonic() < deadline:
             assert first.poll() is None, first.communicate()
             time.sleep(0.01)
+        # it holds the output: keep it there while the second one starts (its imports outlast the first's 3 drives)
+        os.kill(first.pid, signal.SIGSTOP)
         line = one_error_line(bevmod("label", str(long_drives), "--out", str(out)))
         assert "another `bevmod label` is writing this output" in line
     finally:
+        os.kill(first.pid, signal.SIGCONT)
         _, stderr = first.communicate(timeout=300)
     assert first.returncode == 0, stderr  # the first run is not disturbed
