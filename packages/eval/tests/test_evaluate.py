@@ -187,6 +187,17 @@ def test_the_same_frames_at_another_precision_are_scored_beside(synthetic, train
     assert 0 < bf16.max_probability_difference < 0.1  # bfloat16 keeps 8 bits of mantissa: close, not equal
 
 
+def test_flip_averaging_is_what_is_scored_and_the_report_says_so(synthetic, trained_run, tmp_path):
+    plain = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "plain", QUICK)
+    config = dataclasses.replace(QUICK, flip_average=True)
+    flipped = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "flipped", config)
+    (p,), (f,) = plain.checkpoints.values(), flipped.checkpoints.values()
+    assert any(n.startswith("flip averaged") for n in f.notes) and not any("flip" in n for n in p.notes)
+    assert flipped.meta.eval_config["flip_average"] is True and plain.meta.eval_config["flip_average"] is False
+    # other scores: the network's probabilities are averaged with its mirror's (the same network run twice is not)
+    assert f.metrics.pr_curves["moving"].average_precision != p.metrics.pr_curves["moving"].average_precision
+
+
 @pytest.mark.skipif(
     not all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "openvino", "nncf")),
     reason="openvino or nncf not installed (pip install 'bevmod-eval[int8]')",

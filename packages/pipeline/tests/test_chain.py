@@ -14,6 +14,7 @@ from bevmod_core.errors import InputError, StaleArtifactError
 from bevmod_core.foxglove import grid_layers
 from bevmod_core.labels import LabelsReader
 from bevmod_core.predictions import bev_topic
+from bevmod_eval import EvalConfig, evaluate
 from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
 from bevmod_pipeline.chain import TEST_SEED_OFFSET
@@ -130,3 +131,20 @@ def test_eval_predict_and_the_demo_table_agree_on_the_same_frames(chain, tmp_pat
         # and the table decides at the threshold the checkpoint carries, as predict does
         row = next(r for r in chain.report.comparison if r.name == name)
         assert row.threshold == load_checkpoint(chain.runs[variant] / "best.pt").record.threshold
+
+
+def test_flip_averaged_predictions_of_eval_and_predict_agree_and_differ_from_plain_ones(chain, tmp_path):
+    drive = chain.report.meta.frames.drives[0]
+    checkpoint = chain.runs["depth"] / "best.pt"
+    config = EvalConfig(
+        drives=(drive,), flip_average=True, speed_batch_sizes=(1,), speed_iterations=1, pipeline_frames=1
+    )
+    evaluate([checkpoint], chain.labels, chain.flow, tmp_path / "report", config)
+    predict(checkpoint, chain.labels, tmp_path / "predict", drives=drive, flip_average=True)
+    from_eval = _moving_probabilities(tmp_path / "report" / "predictions.mcap", bev_topic("depth-best"))
+    from_predict = _moving_probabilities(tmp_path / "predict" / "predictions.mcap", bev_topic("prediction"))
+    plain = _moving_probabilities(chain.out_dir / "report" / "predictions.mcap", bev_topic("depth-best"))
+    assert from_eval.keys() == from_predict.keys() and from_eval
+    for key, layer in from_eval.items():
+        assert np.abs(layer.astype(int) - from_predict[key].astype(int)).max() <= 1, key
+    assert any(np.abs(layer.astype(int) - plain[key].astype(int)).max() > 1 for key, layer in from_eval.items())

@@ -45,6 +45,13 @@ def eval_checkpoints(
         float | None,
         typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
     ] = None,
+    flip_average: Annotated[
+        bool,
+        typer.Option(
+            "--flip-average",
+            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed so).",
+        ),
+    ] = False,
     calibration_frames: Annotated[
         int, typer.Option("--calibration-frames", help="Training-drive frames that --precision int8 calibrates on.")
     ] = EvalConfig.calibration_frames,
@@ -66,6 +73,7 @@ def eval_checkpoints(
         runtime=runtime,
         calibration_frames=calibration_frames,
         threshold=threshold,
+        flip_average=flip_average,
         batch_size=batch_size,
         workers=workers,
         classes=classes,

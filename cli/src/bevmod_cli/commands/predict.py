@@ -40,11 +40,18 @@ def predict(
             "--onnx", help="An export of this checkpoint (`bevmod export`) for --runtime; checked against it."
         ),
     ] = None,
+    flip_average: Annotated[
+        bool,
+        typer.Option(
+            "--flip-average", help="Also run each frame's mirror image and average the two outputs (twice the work)."
+        ),
+    ] = False,
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:
         summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
-                              precision=precision, runtime=runtime, exported=onnx, progress=progress)  # fmt: skip
+                              precision=precision, runtime=runtime, exported=onnx, flip_average=flip_average,
+                              progress=progress)  # fmt: skip
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
         f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "

@@ -64,6 +64,7 @@ def open_checkpoint(
     threshold: float | None,
     runtime: str = "torch",
     calibration: Callable[[Checkpoint], Calibration] | None = None,
+    flip_average: bool = False,
 ) -> Evaluated:
     """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
 
@@ -101,7 +102,11 @@ def open_checkpoint(
     # The pipeline is timed with the flow the network learned from: the cache's settings (checked above).
     flow_function = FlowConfig.of_cache(flow.config).make_function() if checkpoint.config.motion == "flow" else None
     batches = calibration(checkpoint) if precision == INT8 and calibration is not None else None
-    predictor = Predictor(checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches)
+    predictor = Predictor(
+        checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches, flip_average=flip_average
+    )
+    if flip_average:
+        notes.append("flip averaged: each frame and its mirror image through the network, the outputs averaged")
     if batches:
         notes.append(f"int8 calibrated on {sum(len(b['rgb']) for b in batches)} frames of its training drives")
     if threshold is not None:

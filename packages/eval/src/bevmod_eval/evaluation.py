@@ -81,6 +81,9 @@ class EvalConfig:
     workers: int = 0  # data-loader worker processes
     classes: str = "vehicles"  # ground-truth classes scored: "vehicles" (Car, Van, Truck; the paper's) or "all"
     threshold: float | None = None  # on each channel's sigmoid; None: each checkpoint's own (chosen on validation)
+    flip_average: bool = (
+        False  # each frame and its mirror image, outputs averaged (bevmod_model.mirror), scored and timed
+    )
     range_step: float = 10.0  # metres per forward bin (the paper's Table 3)
     pr_bins: int = 100
     shown_hard: int = 2
@@ -159,7 +162,15 @@ def evaluate(
         calibration = calibration_frames(labels, flow, config.calibration_frames, config.batch_size)
         opened = [
             open_checkpoint(
-                Path(p), labels, flow, device, config.precision, config.threshold, config.runtime, calibration
+                Path(p),
+                labels,
+                flow,
+                device,
+                config.precision,
+                config.threshold,
+                config.runtime,
+                calibration,
+                config.flip_average,
             )
             for p in checkpoints
         ]

@@ -116,7 +116,10 @@ def precision_checks(item: Evaluated, precisions: tuple[str, ...]) -> list[Preci
         if precision == main.precision:
             continue
         checkpoint = load_checkpoint(item.path, map_location="cpu")
-        checks.append(PrecisionCheck(Predictor(checkpoint, main.device, precision, main.flow, main.threshold)))
+        predictor = Predictor(
+            checkpoint, main.device, precision, main.flow, main.threshold, flip_average=main.flip_average
+        )
+        checks.append(PrecisionCheck(predictor))
     return checks
 
 

@@ -9,7 +9,9 @@ the sigmoid, and for a front-view head the IPM projection onto the road (the
 paper's baseline). `bevmod eval` scores and times through these methods,
 `bevmod predict` and the demo run them frame by frame, so what is reported is
 what runs. Decisions use the threshold the checkpoint carries (chosen on its
-validation drives) unless another is given.
+validation drives) unless another is given. With ``flip_average`` the network
+also sees each frame's mirror image, and the two outputs are averaged
+(`bevmod_model.mirror`): twice the network's work for a better estimate.
 
 The network runs in a runtime: ``torch`` (the checkpoint's module), or the
 network exported to ONNX and run by ``onnxruntime`` or ``openvino``
@@ -33,6 +35,7 @@ from bevmod_core.flowcache import FLOW_DTYPE
 from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
+from bevmod_model.mirror import check_mirrorable, mirrored_inputs, unmirror
 from bevmod_model.runtime import choose_device, inference, memory_format
 from bevmod_model.runtimes import Calibration, Network, open_network, runtime_precision
 
@@ -69,8 +72,12 @@ class Predictor:
         runtime: str = "torch",
         exported: str | Path | None = None,
         calibration: Calibration | None = None,
+        flip_average: bool = False,
     ):
+        if flip_average:
+            check_mirrorable(checkpoint.config)
         self.checkpoint = checkpoint
+        self.flip_average = flip_average
         self.config = checkpoint.config
         self.device = device if isinstance(device, torch.device) else choose_device(device)
         self.flow = flow
@@ -107,6 +114,14 @@ class Predictor:
 
     def network(self, batch: dict[str, Tensor]) -> Tensor:
         """Probabilities (B, 2, ...) in the head's space: the BEV grid, or the image plane for head "front"."""
+        if not self.flip_average:
+            return self._network(batch)
+        mirrored = mirrored_inputs(batch, self.config.motion)
+        both = self._network({key: torch.cat([batch[key], mirrored[key]]) for key in mirrored})  # one pass, 2B
+        plain, mirror = both.chunk(2)
+        return (plain + unmirror(mirror, batch["P"].to(mirror.device), self.config.head)) / 2
+
+    def _network(self, batch: dict[str, Tensor]) -> Tensor:
         if self.runtime != "torch":  # the runtime brings its own precision and memory layout
             return torch.sigmoid(self.net(batch["rgb"], batch.get("motion"), batch["P"]).to(self.device))
         rgb = batch["rgb"].to(self.device, memory_format=memory_format(self.precision))

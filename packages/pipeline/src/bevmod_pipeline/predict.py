@@ -74,13 +74,15 @@ def predict(
     precision: str = "auto",
     runtime: str = "torch",
     exported: str | Path | None = None,
+    flip_average: bool = False,
     progress: Progress | None = None,
 ) -> PredictSummary:
     """Predict every frame of ``source`` (a KITTI raw root or drive folder, or a labels MCAP) into ``out_dir``.
 
     ``threshold`` None decides at the checkpoint's own threshold (chosen on its validation drives).
     ``runtime`` "onnxruntime" or "openvino" runs the network exported to ONNX: ``exported``, a file `bevmod export`
-    made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`).
+    made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`). ``flip_average`` also
+    runs each frame's mirror image and averages the two outputs (`bevmod_model.mirror`).
     """
     if threshold is not None and not 0 < threshold < 1:
         raise ConfigError(f"threshold must be in (0, 1), got {threshold}")
@@ -90,12 +92,12 @@ def predict(
     checkpoint = load_checkpoint(checkpoint_path)
     flow_config = _flow_config(checkpoint, progress)
     predictor = Predictor(checkpoint, device, precision, flow_config.make_function() if flow_config else None,
-                          threshold, runtime=runtime, exported=exported)  # fmt: skip
+                          threshold, runtime=runtime, exported=exported, flip_average=flip_average)  # fmt: skip
     config = checkpoint.config
     provenance = make_provenance(
         "predict",
         {"threshold": predictor.threshold, "precision": predictor.precision, "runtime": predictor.runtime,
-         "flow": dataclasses.asdict(flow_config) if flow_config else None, "model": config.to_dict()},
+         "flip_average": flip_average, "flow": dataclasses.asdict(flow_config) if flow_config else None, "model": config.to_dict()},
         {"checkpoint": sha256_file(Path(checkpoint_path)), "source": str(source)},
     )  # fmt: skip
     truth_layers = _truth_layers(source, checkpoint)
