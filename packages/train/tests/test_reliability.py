@@ -103,12 +103,27 @@ def config_():
     return small_config(epochs=3)  # flips and jitter on: the augmentation replays too
 
 
+def best_after(run: Path, epochs: int) -> int:
+    """The epoch of best.pt after ``epochs`` epochs of ``run``: the first with the highest validation IoU."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()][:epochs]
+    best_epoch, best = rows[0]["epoch"], rows[0]["val_moving_iou_at_threshold"]
+    for row in rows[1:]:
+        if (value := row["val_moving_iou_at_threshold"]) is not None and (best is None or value > best):
+            best_epoch, best = row["epoch"], value
+    return best_epoch
+
+
 @pytest.fixture(scope="module")
 def straight(three_drives, tmp_path_factory) -> Path:
-    """The uninterrupted run every interrupted one must end as; each of its epochs improves best.pt."""
+    """The uninterrupted run every interrupted one must end as; its epoch 2 improves best.pt.
+
+    Whether epoch 3 improves it too depends on the CPU's rounding (it did with AMX, not on an AVX2-only CPU), so
+    the cases below expect best.pt where this run put it.
+    """
     out = tmp_path_factory.mktemp("straight") / "run"
     summary = train(three_drives.labels, three_drives.flow, out, config_())
-    assert summary["status"] == "completed" and summary["best"]["epoch"] == 3
+    assert summary["status"] == "completed" and summary["best"]["epoch"] == best_after(out, 3)
+    assert best_after(out, 2) == 2  # so that a kill can leave best.pt ahead of the state (the cases below)
     return out
 
 
@@ -173,17 +188,18 @@ def test_a_run_stopped_before_its_first_state_refuses_other_options(three_drives
 
 
 @pytest.mark.parametrize(
-    ("kill_at", "state_epochs", "last_epoch", "best_epoch"),
+    ("kill_at", "state_epochs", "last_epoch"),
     [
-        ("write:last.pt:2", 1, 1, 1),  # half of epoch 2's last.pt written: the previous one stands
-        ("write:state.pt:2", 1, 2, 2),  # last.pt and best.pt of epoch 2 whole, its state half-written
-        ("rename:state.pt:2", 1, 2, 2),  # epoch 2's state whole but not in place: best.pt is ahead of it
-        ("rename:state.pt:3", 2, 3, 3),  # the last epoch
+        ("write:last.pt:2", 1, 1),  # half of epoch 2's last.pt written: the previous one stands
+        ("write:state.pt:2", 1, 2),  # last.pt and best.pt of epoch 2 whole, its state half-written
+        ("rename:state.pt:2", 1, 2),  # epoch 2's state whole but not in place: best.pt is ahead of it
+        ("rename:state.pt:3", 2, 3),  # the last epoch
     ],
 )
 def test_a_run_killed_while_saving_resumes_from_its_last_complete_state(
-    three_drives, straight, tmp_path, kill_at, state_epochs, last_epoch, best_epoch
+    three_drives, straight, tmp_path, kill_at, state_epochs, last_epoch
 ):
+    best_epoch = best_after(straight, last_epoch)
     out = tmp_path / "run"
     killed_run(three_drives, out, config_(), kill_at)
     assert list(out.glob(f".{kill_at.split(':')[1]}.*.partial"))  # the kill did hit the save
@@ -194,7 +210,7 @@ def test_a_run_killed_while_saving_resumes_from_its_last_complete_state(
         train(three_drives.labels, three_drives.flow, out, config_())
 
     summary = train(three_drives.labels, three_drives.flow, out, config_(), resume=True)
-    assert summary["status"] == "completed" and summary["best"]["epoch"] == 3
+    assert summary["status"] == "completed" and summary["best"]["epoch"] == best_after(straight, 3)
     assert_same_run(out, straight)
     if best_epoch > state_epochs:
         assert "that epoch is redone as the best" in (out / "log.txt").read_text()
