@@ -81,9 +81,7 @@ class EvalConfig:
     workers: int = 0  # data-loader worker processes
     classes: str = "vehicles"  # ground-truth classes scored: "vehicles" (Car, Van, Truck; the paper's) or "all"
     threshold: float | None = None  # on each channel's sigmoid; None: each checkpoint's own (chosen on validation)
-    flip_average: bool = (
-        False  # each frame and its mirror image, outputs averaged (bevmod_model.mirror), scored and timed
-    )
+    flip_average: bool = False  # also each frame's mirror image, the outputs averaged (bevmod_model.mirror)
     range_step: float = 10.0  # metres per forward bin (the paper's Table 3)
     pr_bins: int = 100
     shown_hard: int = 2

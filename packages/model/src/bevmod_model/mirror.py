@@ -1,6 +1,7 @@
 """Flip averaging: the network on a frame and on its mirror image, the mirror's output mirrored back, averaged.
 
-The mirror is the one training flips with (`bevmod_train.transforms`): about
+The mirror is the one training flips with (`bevmod_train.transforms`, which
+takes `flipped_projection` from here): about
 the principal point, ``u' = 2 cx - u``, which is the world mirrored (x -> -x)
 seen by the same camera, ``P' = A P diag(-1, 1, 1, 1)``; flow's u changes
 sign. A BEV map mirrors column-wise about x = 0 (the grid must be symmetric
@@ -10,6 +11,7 @@ columns the mirror brings in from beyond the frame are zeros, as in training.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 (PyTorch's own convention)
 from torch import Tensor
@@ -28,13 +30,17 @@ def check_mirrorable(config: ModelConfig) -> None:
         )
 
 
+def flipped_projection(P: np.ndarray) -> np.ndarray:
+    """The projection of the flipped image: ``A P M`` with A the mirror u' = 2 cx - u and M mirroring x."""
+    cx = P[0, 2] / P[2, 2]
+    A = np.array([[-1.0, 0.0, 2.0 * cx], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    return A @ P @ np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
 def mirrored_projection(P: Tensor) -> Tensor:
-    """(B, 3, 4): the projection of each mirrored image, ``A P M`` with A the mirror about cx and M mirroring x."""
-    cx = P[:, 0, 2] / P[:, 2, 2]
-    A = torch.zeros(P.shape[0], 3, 3, dtype=P.dtype, device=P.device)
-    A[:, 0, 0], A[:, 0, 2], A[:, 1, 1], A[:, 2, 2] = -1.0, 2.0 * cx, 1.0, 1.0
-    M = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=P.dtype, device=P.device))
-    return A @ P @ M
+    """`flipped_projection` of each of a batch of projections (B, 3, 4), in float64."""
+    flipped = [flipped_projection(one) for one in P.detach().cpu().double().numpy()]
+    return torch.from_numpy(np.stack(flipped)).to(P.device)
 
 
 def mirror_image(x: Tensor, P: Tensor) -> Tensor:
@@ -53,7 +59,7 @@ def mirror_image(x: Tensor, P: Tensor) -> Tensor:
 def mirrored_inputs(batch: dict[str, Tensor], motion: str) -> dict[str, Tensor]:
     """The network's inputs for the mirror images of a batch: rgb, motion (flow's u negated) and P."""
     P = batch["P"]
-    out = {"rgb": mirror_image(batch["rgb"], P), "P": mirrored_projection(P.double()).to(P.dtype)}
+    out = {"rgb": mirror_image(batch["rgb"], P), "P": mirrored_projection(P).to(P.dtype)}
     if "motion" in batch:
         out["motion"] = mirror_image(batch["motion"], P)
         if motion == "flow":

@@ -97,7 +97,8 @@ def predict(
     provenance = make_provenance(
         "predict",
         {"threshold": predictor.threshold, "precision": predictor.precision, "runtime": predictor.runtime,
-         "flip_average": flip_average, "flow": dataclasses.asdict(flow_config) if flow_config else None, "model": config.to_dict()},
+         "flip_average": flip_average, "flow": dataclasses.asdict(flow_config) if flow_config else None,
+         "model": config.to_dict()},
         {"checkpoint": sha256_file(Path(checkpoint_path)), "source": str(source)},
     )  # fmt: skip
     truth_layers = _truth_layers(source, checkpoint)

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD
+from bevmod_model.mirror import flipped_projection
 
 
 def flip_about_principal_point(array: np.ndarray, cx: float, nearest: bool = False) -> np.ndarray:
@@ -45,13 +46,6 @@ def flip_about_principal_point(array: np.ndarray, cx: float, nearest: bool = Fal
     interpolation = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
     flipped = cv2.warpAffine(array, mirror, (width, height), flags=interpolation, borderValue=0)
     return flipped.reshape(array.shape)
-
-
-def flipped_projection(P: np.ndarray) -> np.ndarray:
-    """The projection of the flipped image: ``A P M`` with A the mirror u' = 2 cx - u and M mirroring x."""
-    cx = P[0, 2] / P[2, 2]
-    A = np.array([[-1.0, 0.0, 2.0 * cx], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
-    return A @ P @ np.diag([-1.0, 1.0, 1.0, 1.0])
 
 
 def flip_flow(flow: np.ndarray, cx: float) -> np.ndarray:
