@@ -232,10 +232,10 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
                      weight=config.depth_weight) -> None:  # fmt: skip
                 moved = to_device(batch, torch.device("cpu"), amp)
                 with autocast(torch.device("cpu"), amp):
-                    logits, aux = net(moved["rgb"], moved["motion"], moved["P"], with_aux=True)
+                    logits, depth_logits = net(moved["rgb"], moved["motion"], moved["P"], with_depth=True)
                     loss = criterion(logits, moved["target"])
                     if depth_loss is not None:
-                        loss = loss + weight * depth_loss(aux["depth"], moved["depth"])
+                        loss = loss + weight * depth_loss(depth_logits, moved["depth"])
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 optimizer.step()

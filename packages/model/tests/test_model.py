@@ -68,28 +68,11 @@ def test_lift_learns_its_depth_distributions():
 
 def test_lift_returns_its_depth_logits_at_a_quarter_of_the_input():
     config = light_config(view_transform="lift")
-    logits, aux = build_model(config)(*inputs(config), with_aux=True)
+    logits, depth = build_model(config)(*inputs(config), with_depth=True)
     width, height = config.input_size
-    assert set(aux) == {"depth"}
-    assert aux["depth"].shape == (logits.shape[0], config.lift_depth_bins, height // 4, width // 4)
+    assert depth.shape == (logits.shape[0], config.lift_depth_bins, height // 4, width // 4)
     other = light_config()
-    assert build_model(other)(*inputs(other), with_aux=True)[1] == {}  # the other views have no depth
-
-
-def test_the_image_head_gives_image_plane_logits_for_training_only():
-    config = light_config(view_transform="lift", image_head=True)
-    model = build_model(config).eval()
-    logits, aux = model(*inputs(config), with_aux=True)
-    width, height = config.input_size
-    assert aux["image"].shape == (logits.shape[0], 2, height // 4, width // 4)
-    # it changes nothing of the BEV output, and inference (no aux) does not run it
-    plain = build_model(light_config(view_transform="lift"))
-    plain.load_state_dict({k: v for k, v in model.state_dict().items() if "image_logits" not in k})
-    torch.testing.assert_close(plain.eval()(*inputs(config)), logits)
-    aux["image"].square().mean().backward()
-    assert model.view_transform.depth_net.conv1.weight.grad.abs().sum() > 0  # it trains the shared features
-    with pytest.raises(ConfigError, match="view transform 'lift' only"):
-        light_config(image_head=True)
+    assert build_model(other)(*inputs(other), with_depth=True)[1] is None  # the other views have no depth
 
 
 @pytest.mark.parametrize(("view", "uses_P"), [("learned", False), ("ipm", True), ("lift", True)])

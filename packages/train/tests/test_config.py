@@ -62,17 +62,6 @@ def test_refusals():
     assert TrainConfig.from_dict(json.loads(json.dumps(weighted.to_dict()))) == weighted
 
 
-def test_the_image_loss_and_the_image_head_come_together():
-    base = preset("tiny", "depth")
-    with_head = dataclasses.replace(base.model, image_head=True)
-    with pytest.raises(ConfigError, match=r"image weight 1\.0 with a model without an image head"):
-        base.with_changes(image_weight=1.0)
-    with pytest.raises(ConfigError, match=r"image weight 0\.0 with a model with an image head"):
-        base.with_changes(model=with_head)
-    config = base.with_changes(model=with_head, image_weight=0.5)
-    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-
-
 def test_ranger_or_adamw_with_their_schedules():
     params = [torch.nn.Parameter(torch.zeros(3))]
     assert isinstance(build_optimizer(params, preset("tiny")), Ranger)

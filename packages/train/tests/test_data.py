@@ -157,21 +157,6 @@ def test_class_weights_weigh_the_cells_of_their_class_and_flip_with_the_target(r
     torch.testing.assert_close(flipped[(0, 0)]["cell_weight"], item["cell_weight"].flip(-1))
 
 
-def test_image_head_samples_hold_the_front_view_masks_and_flip_them_like_the_images(readers):
-    image_head = {"model": {"image_head": True}, "image_weight": 1.0, "classes": "all", "jitter": 0.0}
-    plain = frames(readers, small_config("depth", **image_head))
-    flipped = frames(readers, small_config("depth", **image_head, flip_probability=1.0), augment=True)
-    front = small_config("front", classes="all", jitter=0.0, flip_probability=1.0)
-    front_plain, front_flipped = frames(readers, front), frames(readers, front, augment=True)
-    assert "front" not in frames(readers, small_config("depth"))[0]
-    item = plain[2]
-    assert item["front"].shape == (2, 48, 128) and item["target"].shape == (2, 50, 50)  # a BEV target beside it
-    torch.testing.assert_close(item["front"], front_plain[2]["target"])  # the front head's target
-    assert item["front"][0].sum() > 20  # the moving car
-    torch.testing.assert_close(flipped[(0, 2)]["front"], front_flipped[(0, 2)]["target"])  # mirrored as that one
-    assert not torch.equal(flipped[(0, 2)]["front"], item["front"])
-
-
 def test_augmentation_depends_on_seed_epoch_and_index_only(readers):
     dataset = frames(readers, small_config(), augment=True)
     first, again = dataset[(1, 4)], dataset[(1, 4)]

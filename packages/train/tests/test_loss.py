@@ -1,4 +1,4 @@
-"""The class-frequency weights, the weighted BCE against its formula, the image-plane loss, and the IoU counter."""
+"""The class-frequency weights, the weighted BCE against its formula, and the IoU counter."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from bevmod_train.loss import ChannelWeights, ImagePlaneLoss, WeightedBCE, soft_dice_loss
+from bevmod_train.loss import ChannelWeights, WeightedBCE, soft_dice_loss
 from bevmod_train.metrics import IoUCounter
 
 
@@ -44,20 +44,6 @@ def test_cell_weights_multiply_both_channels_of_their_cells():
     per_cell[-1] *= 5.0  # cell (1, 2, 3), the last of the loop
     assert bce(logits, target, cell_weight).item() == pytest.approx(per_cell.mean().item(), rel=1e-6)
     assert bce(logits, target, torch.ones(2, 3, 4)).item() == pytest.approx(bce(logits, target).item())
-
-
-def test_image_plane_targets_are_the_majority_of_each_stride_4_pixels_window():
-    # stride-4 pixel j is centred on input pixel 4 j: its window is input pixels [4 j - 2, 4 j + 2)
-    mask = torch.zeros(1, 2, 8, 12, dtype=torch.bool)
-    mask[0, 0, 2:6, 2:6] = True  # exactly the window of pixel (1, 1)
-    mask[0, 1, 0:2, 6:10] = True  # half the window of pixel (0, 2) (its rows -2 .. 1 are half off the frame)
-    mask[0, 1, 4:5, 8:10] = True  # an eighth of pixel (1, 2)'s: not enough
-    loss = ImagePlaneLoss(ChannelWeights.from_frequencies(("moving", "static"), (0.1, 0.1)))
-    target = loss.targets(mask, (2, 3))
-    assert target[0, 0].nonzero().tolist() == [[1, 1]]
-    assert target[0, 1].nonzero().tolist() == [[0, 2]]
-    logits = torch.randn(1, 2, 2, 3)
-    assert loss(logits, mask).item() == pytest.approx(loss.bce(logits, target).item())
 
 
 def test_iou_counter_sums_over_batches_and_leaves_an_empty_channel_undefined():

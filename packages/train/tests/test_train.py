@@ -187,20 +187,6 @@ def test_the_depth_variant_learns_depth_from_the_scans_and_says_so(scanned, tmp_
     assert returns.numel() > 100 and returns.min() > 0 and returns.max() < 120  # metres, camera z
 
 
-def test_the_image_head_trains_against_the_front_view_labels_and_says_so(scanned, tmp_path):
-    model = {"lift_depth_bins": 24, "image_head": True}
-    config = small_config("depth", model=model, image_weight=1.0, classes="all", epochs=1)
-    summary = run(scanned, tmp_path / "run", config, Recorder())
-    assert summary["status"] == "completed"
-    weights = json.loads((tmp_path / "run" / "run.json").read_text())["image_loss_weights"]
-    assert 0 < weights["moving"]["positive_fraction"] < weights["moving"]["positive_weight"]
-    assert "image head: weighted BCE against the front-view labels" in (tmp_path / "run" / "log.txt").read_text()
-    net = load_checkpoint(tmp_path / "run" / "best.pt").model
-    assert net.config.image_head and net.view_transform.depth_net.image_logits is not None
-    with pytest.raises(ConfigError, match="front-view labels mark every labelled class"):
-        run(scanned, tmp_path / "vehicles", small_config("depth", model=model, image_weight=1.0), Recorder())
-
-
 def test_the_depth_variant_without_scans_is_one_clear_error(three_drives, tmp_path):
     with pytest.raises(InputError, match="no training frame has a depth map"):
         run(three_drives, tmp_path / "run", small_config("depth", model={"lift_depth_bins": 24}), Recorder())

@@ -35,9 +35,6 @@ class ModelConfig:
     # lift: "sum" of the features splatted into a cell (lift-splat's), or "mean", the sum over 1 + the cell's
     # total depth probability, so that a far cell, which few pixels reach, speaks as loudly as a near one
     lift_pooling: str = "sum"
-    # lift: the depth net's features also predict moving/static in the image plane, a training-only auxiliary
-    # target (the front-view labels); inference never computes it
-    image_head: bool = False
 
     def __post_init__(self) -> None:
         # Lists from JSON or YAML become tuples, so that equal configurations compare equal.
@@ -66,11 +63,6 @@ class ModelConfig:
             )
         if self.lift_pooling not in LIFT_POOLINGS:
             raise ConfigError(f"lift pooling {self.lift_pooling!r} is not one of {', '.join(LIFT_POOLINGS)}")
-        if self.image_head and self.view_transform != "lift":
-            raise ConfigError(
-                f"an image head with view transform {self.view_transform!r}",
-                hint="the image head shares the lift's depth net: view transform 'lift' only",
-            )
         if self.lift_depth_bins < 2:
             raise ConfigError(f"lift depth bins {self.lift_depth_bins} must be at least 2")
 

@@ -174,21 +174,20 @@ class BEVModNet(nn.Module):
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
 
     def forward(
-        self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None, with_aux: bool = False
-    ) -> Tensor | tuple[Tensor, dict[str, Tensor]]:
-        """Logits; with ``with_aux``, also the training-only outputs of view transform "lift" (else an empty
-        dict): "depth" logits (B, D, H/4, W/4) and, with an image head, "image" logits (B, 2, H/4, W/4)."""
+        self, rgb: Tensor, motion: Tensor | None = None, P: Tensor | None = None, with_depth: bool = False
+    ) -> Tensor | tuple[Tensor, Tensor | None]:
+        """Logits; with ``with_depth``, also the depth logits (B, D, H/4, W/4) of view transform "lift" (else None)."""
         self.check_inputs(rgb, motion, P)
         maps = self.rgb_encoder(rgb)
         if self.motion_encoder is not None and self.fusion is not None:
             maps = [fuse(a, m) for fuse, a, m in zip(self.fusion, maps, self.motion_encoder(motion), strict=True)]
-        aux: dict[str, Tensor] = {}
+        depth_logits = None
         if isinstance(self.view_transform, LiftSplat):
-            maps, aux = self.view_transform(maps, P, with_image=with_aux)
+            maps, depth_logits = self.view_transform(maps, P)
         else:
             maps = self.view_transform(maps, P)
         logits = self.decoder(maps, self.output_sizes)
-        return (logits, aux) if with_aux else logits
+        return (logits, depth_logits) if with_depth else logits
 
     def check_inputs(self, rgb: Tensor, motion: Tensor | None, P: Tensor | None) -> None:
         """Shape errors here are bugs in the caller; say what was expected rather than fail deep inside a conv."""

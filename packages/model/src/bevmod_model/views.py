@@ -19,7 +19,7 @@ from torch import Tensor, nn
 
 from bevmod_core.geometry import rot_x
 from bevmod_core.grid import BEVGrid
-from bevmod_model.config import OUTPUT_CHANNELS, STRIDES, ModelConfig, downsampled
+from bevmod_model.config import STRIDES, ModelConfig, downsampled
 from bevmod_model.ipm import warp_to_bev
 
 
@@ -90,13 +90,11 @@ class DepthNet(nn.Module):
     logits over the depth bins: enough context to place an object by its
     contact with the road and its apparent size. These logits are what a
     LiDAR-supervised run trains against the projected scans (CaDDN, BEVDepth).
-    With ``image_head``, the same features also give moving/static logits in
-    the image plane, for an auxiliary loss against the front-view labels.
     """
 
     STRIDE = 4
 
-    def __init__(self, widths: tuple[int, ...], bins: int, image_head: bool = False):
+    def __init__(self, widths: tuple[int, ...], bins: int):
         super().__init__()
         hidden = max(32, 2 * widths[1])
         self.conv1 = nn.Conv2d(widths[1] + widths[2] + widths[3], hidden, 3, padding=1, bias=False)
@@ -104,17 +102,14 @@ class DepthNet(nn.Module):
         self.conv2 = nn.Conv2d(hidden, hidden, 3, padding=1, bias=False)
         self.bn2 = nn.BatchNorm2d(hidden)
         self.logits = nn.Conv2d(hidden, bins, 1)
-        self.image_logits = nn.Conv2d(hidden, len(OUTPUT_CHANNELS), 1) if image_head else None
 
-    def forward(self, maps: list[Tensor], with_image: bool = False) -> tuple[Tensor, Tensor | None]:
-        """(B, D, h4, w4) depth logits from the five maps at strides 2 .. 32; with ``with_image`` and an image
-        head, also its (B, 2, h4, w4) moving/static logits (else None)."""
+    def forward(self, maps: list[Tensor]) -> Tensor:
+        """(B, D, h4, w4) depth logits from the five maps at strides 2 .. 32."""
         size = maps[1].shape[-2:]
         x = torch.cat([maps[1], *(resize_to(m, size) for m in maps[2:4])], dim=1)
         x = F.relu(self.bn1(self.conv1(x)))
         x = F.relu(self.bn2(self.conv2(x)))
-        image = self.image_logits(x) if with_image and self.image_logits is not None else None
-        return self.logits(x), image
+        return self.logits(x)
 
 
 def resize_to(x: Tensor, size: torch.Size | tuple[int, int]) -> Tensor:
@@ -138,8 +133,7 @@ class LiftSplat(nn.Module):
     the BEV cell under the point at that depth on the pixel's ray (a pillar over
     the whole height). The bins reach a quarter beyond the grid's far edge, so a
     pixel with no road under it (sky, far background) can send its features
-    nowhere. ``forward`` also returns the depth net's logits, for supervision:
-    ``{"depth": ...}``, and ``"image"`` when asked for and the net has an image head.
+    nowhere. ``forward`` also returns the depth logits, for supervision.
     """
 
     def __init__(
@@ -150,23 +144,20 @@ class LiftSplat(nn.Module):
         pitch: float,
         bins: int,
         pooling: str = "sum",
-        image_head: bool = False,
     ):
         super().__init__()
         self.grids, self.pitch, self.pooling = grids, pitch, pooling
-        self.depth_net = DepthNet(widths, bins, image_head)
+        self.depth_net = DepthNet(widths, bins)
         self.depths: Tensor
         self.register_buffer("depths", depth_bin_centres(grids[0], camera_height, bins), persistent=False)
 
-    def forward(
-        self, maps: list[Tensor], P: Tensor, with_image: bool = False
-    ) -> tuple[list[Tensor], dict[str, Tensor]]:
-        logits, image = self.depth_net(maps, with_image)
+    def forward(self, maps: list[Tensor], P: Tensor) -> tuple[list[Tensor], Tensor]:
+        logits = self.depth_net(maps)
         bev = [
             self.pool(m, resize_to(logits, m.shape[-2:]).softmax(dim=1), projection_at_stride(P, stride), grid)
             for m, stride, grid in zip(maps, STRIDES, self.grids, strict=True)
         ]
-        return bev, {"depth": logits} if image is None else {"depth": logits, "image": image}
+        return bev, logits
 
     def pool(self, features: Tensor, depth_probs: Tensor, P: Tensor, grid: BEVGrid) -> Tensor:
         """The splat of one map, summed, or (pooling "mean") divided by 1 + each cell's total depth probability."""
@@ -256,12 +247,4 @@ def make_view_transform(config: ModelConfig, widths: tuple[int, ...]) -> nn.Modu
         return ResampleToBEV(grids)
     if config.view_transform == "ipm":
         return FlatGroundIPM(grids, config.camera_height, config.pitch)
-    return LiftSplat(
-        grids,
-        widths,
-        config.camera_height,
-        config.pitch,
-        config.lift_depth_bins,
-        config.lift_pooling,
-        config.image_head,
-    )
+    return LiftSplat(grids, widths, config.camera_height, config.pitch, config.lift_depth_bins, config.lift_pooling)

@@ -68,8 +68,6 @@ class TrainConfig:
     precision: str = "auto"
     depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
     dice_weight: float = 0.0  # weight of a soft-Dice loss on the BEV output beside the BCE
-    # weight of the image head's BCE against the front-view labels (a model with image_head only)
-    image_weight: float = 0.0
     # BCE weight multipliers for the cells of a class's objects (head "bev"), e.g. {"Van": 3, "Truck": 3}
     # for rare classes; empty: every cell as the ENet weights have it (the presets; see README, "Loss").
     # Given as a dict or (name, weight) pairs, kept as pairs so that the configuration stays hashable.
@@ -121,13 +119,6 @@ class TrainConfig:
             )
         if self.dice_weight < 0:
             raise ConfigError(f"dice weight must be >= 0, got {self.dice_weight}")
-        if self.model.image_head != (self.image_weight > 0) or self.image_weight < 0:
-            raise ConfigError(
-                f"image weight {self.image_weight} with a model {'with' if self.model.image_head else 'without'} "
-                "an image head",
-                hint="the image-plane loss trains the model's image head: set both (--model image_head=true "
-                "--set image_weight=W, W > 0) or neither",
-            )
         if self.class_weights:
             weights = dict(self.class_weights)
             if not set(weights) <= set(OBJECT_TYPES) or min(weights.values()) <= 0 or self.model.head != "bev":

@@ -84,15 +84,13 @@ def target_classes(config: TrainConfig) -> tuple[str, ...] | None:
 
 
 def check_front_view_classes(labels: LabelsReader, config: TrainConfig) -> None:
-    """The front-view label map has no class layer: a front or image head can only train on every labelled class."""
+    """The front-view label map has no class layer: a front head can only train on every labelled class."""
     labelled = labels.dataset.get("label_config", {}).get("classes", [])
-    front = config.model.head == "front" or config.model.image_head
-    if front and config.classes == "vehicles" and not set(labelled) <= set(VEHICLE_CLASSES):
-        head = "front head" if config.model.head == "front" else "image head"
+    if config.model.head == "front" and config.classes == "vehicles" and not set(labelled) <= set(VEHICLE_CLASSES):
         raise ConfigError(
             f"the front-view labels mark every labelled class ({', '.join(labelled)}), not vehicles only",
             labels.path,
-            hint=f"train the {head} with --classes all, or label with vehicle classes only",
+            hint="train the front head with --classes all, or label with vehicle classes only",
         )
 
 
@@ -107,7 +105,6 @@ class PreparedSamples:
     target: torch.Tensor  # (N, 2, rows, cols) bool: moving, static
     depth: torch.Tensor  # (N, H, W) LiDAR depth per input pixel (camera z, m), 0 where no return
     cell_weight: torch.Tensor | None = None  # (N, rows, cols) the BCE multiplier of config.class_weights per cell
-    front: torch.Tensor | None = None  # (N, 2, H, W) bool front-view moving, static at the input size (image head)
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -119,12 +116,6 @@ class PreparedSamples:
     def positive_fractions(self) -> tuple[float, float]:
         """Fraction of (moving, static) target cells, before augmentation."""
         fractions = self.target.float().mean(dim=(0, 2, 3))
-        return float(fractions[0]), float(fractions[1])
-
-    def front_fractions(self) -> tuple[float, float]:
-        """Fraction of (moving, static) front-view pixels, before augmentation (image head)."""
-        assert self.front is not None
-        fractions = self.front.float().mean(dim=(0, 2, 3))
         return float(fractions[0]), float(fractions[1])
 
 
@@ -158,14 +149,10 @@ class _RawSamples(Dataset):
         field = flow.flow(s.drive, s.frame) if model.motion == "flow" else None
         item = network_inputs(model, image, self.cameras[s.drive].P, previous, field)
         size = model.input_size
-        if self.resample is None or model.image_head:
-            front = labels.front_view(s.drive, s.frame)
-            front_masks = [resize_mask(front == FRONT_VIEW_MOVING, size), resize_mask(front == FRONT_VIEW_STATIC, size)]
         if self.resample is None:
-            target = front_masks
+            front = labels.front_view(s.drive, s.frame)
+            target = [resize_mask(front == FRONT_VIEW_MOVING, size), resize_mask(front == FRONT_VIEW_STATIC, size)]
         else:
-            if model.image_head:
-                item["front"] = torch.from_numpy(np.stack(front_masks))
             bev = labels.bev(s.drive, s.frame)
             moving, static = bev.of_classes(self.classes)
             target = [self.resample(moving), self.resample(static)]
@@ -224,7 +211,6 @@ def prepare(
         target=tensors["target"],
         depth=tensors["depth"],
         cell_weight=tensors.get("cell_weight"),
-        front=tensors.get("front"),
     )
 
 
@@ -260,8 +246,6 @@ class FrameDataset(Dataset):
             item["motion"] = p.motion[number].float()
         if p.cell_weight is not None:
             item["cell_weight"] = p.cell_weight[number].float()
-        if p.front is not None:
-            item["front"] = p.front[number]
         rng = np.random.default_rng([self.config.seed, epoch, number]) if self.augment else None
         if rng is not None and rng.random() < self.config.flip_probability:
             item = flipped(item, model.head == "bev", model.motion)
@@ -274,6 +258,4 @@ class FrameDataset(Dataset):
             if model.motion == "rgb_prev":
                 item["motion"] = jitter(item["motion"], factors)
         item["target"] = item["target"].float()
-        if "front" in item:
-            item["front"] = item["front"].float()
         return item

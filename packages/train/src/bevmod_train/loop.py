@@ -19,7 +19,7 @@ from bevmod_core.progress import Progress
 from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
-from bevmod_train.loss import DepthLoss, ImagePlaneLoss, WeightedBCE, soft_dice_loss
+from bevmod_train.loss import DepthLoss, WeightedBCE, soft_dice_loss
 from bevmod_train.metrics import IoUCounter
 from bevmod_train.progress import show_status
 from bevmod_train.records import write_metrics
@@ -39,7 +39,6 @@ class Parts:
     scaler: torch.amp.GradScaler
     criterion: WeightedBCE
     depth_loss: DepthLoss | None  # LiDAR depth supervision of the lift's depth net (variant "depth")
-    image_loss: ImagePlaneLoss | None  # the image head against the front-view labels (a model with image_head)
     sampler: EpochSampler
     train_loader: DataLoader
     val_loader: DataLoader
@@ -66,14 +65,12 @@ def fit(p: Parts, start_epoch: int) -> str:
         for step, batch in enumerate(p.train_loader):
             batch = to_device(batch, device, p.amp_dtype)
             with autocast(device, p.amp_dtype):
-                logits, aux = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_aux=True)
+                logits, depth_logits = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_depth=True)
                 loss = p.criterion(logits, batch["target"], batch.get("cell_weight"))
                 if p.config.dice_weight > 0:
                     loss = loss + p.config.dice_weight * soft_dice_loss(logits, batch["target"])
-                if p.depth_loss is not None:
-                    loss = loss + p.config.depth_weight * p.depth_loss(aux["depth"], batch["depth"])
-                if p.image_loss is not None:
-                    loss = loss + p.config.image_weight * p.image_loss(aux["image"], batch["front"])
+                if p.depth_loss is not None and depth_logits is not None:
+                    loss = loss + p.config.depth_weight * p.depth_loss(depth_logits, batch["depth"])
             # Every process sees the mean loss, so all stop together on a non-finite one, before backward.
             mean_loss = loss.detach().clone()
             sum_over_processes([mean_loss], p.processes)

@@ -98,8 +98,13 @@ class DepthLoss(torch.nn.Module):
 
     def targets(self, depth: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
         """(B, h, w) nearest return per depth-net pixel from input-size depth (B, H, W), 0 = none."""
-        nearest = torch.where(depth > 0, depth, torch.full_like(depth, float("inf")))
-        pooled = stride_windows(nearest, size, self.stride, float("inf")).amin(dim=(2, 4))
+        s, (h, w) = self.stride, size
+        inf = torch.full_like(depth, float("inf"))
+        nearest = torch.where(depth > 0, depth, inf)
+        # Windows [s j - s/2, s j + s/2): shift by s/2, then pad or crop to exactly s * (h, w).
+        padded = F.pad(nearest, (s // 2, 0, s // 2, 0), value=float("inf"))[:, : s * h, : s * w]
+        padded = F.pad(padded, (0, s * w - padded.shape[2], 0, s * h - padded.shape[1]), value=float("inf"))
+        pooled = padded.reshape(depth.shape[0], h, s, w, s).amin(dim=(2, 4))
         return torch.where(torch.isinf(pooled), torch.zeros_like(pooled), pooled)
 
     def forward(self, logits: torch.Tensor, depth: torch.Tensor) -> torch.Tensor:
@@ -117,39 +122,6 @@ class DepthLoss(torch.nn.Module):
         soft.scatter_add_(1, (lower + 1).unsqueeze(1), upper_share)
         cross_entropy = -(soft * F.log_softmax(logits.float(), dim=1)).sum(dim=1)
         return cross_entropy[valid].mean()
-
-
-def stride_windows(x: torch.Tensor, size: tuple[int, int], stride: int, fill: float) -> torch.Tensor:
-    """(B, h, s, w, s): the input pixels of each pixel of a map at ``stride`` of size ``size``, from (B, H, W).
-
-    Pixel j of such a map is centred on input pixel s j (`bevmod_model.views.projection_at_stride`), so its
-    window is [s j - s/2, s j + s/2): shift by s/2, then pad with ``fill`` or crop to exactly s * (h, w).
-    """
-    s, (h, w) = stride, size
-    padded = F.pad(x, (s // 2, 0, s // 2, 0), value=fill)[:, : s * h, : s * w]
-    padded = F.pad(padded, (0, s * w - padded.shape[2], 0, s * h - padded.shape[1]), value=fill)
-    return padded.reshape(x.shape[0], h, s, w, s)
-
-
-class ImagePlaneLoss(torch.nn.Module):
-    """Weighted BCE of the image head's moving/static logits against the front-view labels (an auxiliary loss).
-
-    The target of a depth-net pixel (stride 4) is positive where at least half of its s x s input pixels are
-    (the windows of `DepthLoss`); the weights are ENet's, from the training split's front-view fractions.
-    """
-
-    def __init__(self, weights: ChannelWeights, stride: int = 4):
-        super().__init__()
-        self.stride = stride
-        self.bce = WeightedBCE(weights)
-
-    def targets(self, mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-        """(B, C, h, w) 0/1 targets from input-size masks (B, C, H, W)."""
-        fraction = stride_windows(mask.float().flatten(0, 1), size, self.stride, 0.0).mean(dim=(2, 4))
-        return (fraction >= 0.5).float().view(*mask.shape[:2], *size)
-
-    def forward(self, logits: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        return self.bce(logits, self.targets(mask, (logits.shape[-2], logits.shape[-1])))
 
 
 def soft_dice_loss(logits: torch.Tensor, target: torch.Tensor, eps: float = 1.0) -> torch.Tensor:

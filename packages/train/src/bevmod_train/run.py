@@ -51,7 +51,7 @@ from bevmod_train.config import TrainConfig
 from bevmod_train.data import FrameDataset, check_front_view_classes, prepare, split_drives, target_classes
 from bevmod_train.folder import ATTEMPT_FILES, RUN_FORMAT, epoch_of, lock, prior_run, read_run, remove_partials
 from bevmod_train.loop import Parts, fit
-from bevmod_train.loss import ChannelWeights, DepthLoss, ImagePlaneLoss, WeightedBCE
+from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
 from bevmod_train.records import RunLog, write_curves, write_metrics
 from bevmod_train.sampler import EpochSampler
@@ -131,7 +131,6 @@ def _run(
         "loss_weights": weights.to_dict(),
         "initialisation": _initialisation(config),
         "depth_supervision": depth_supervision,
-        "image_loss_weights": _image_weights(train_set).to_dict() if config.image_weight > 0 else None,
         "processes": processes.world,
         "device": str(processes.device),
         "provenance": provenance,
@@ -261,7 +260,6 @@ def _parts(
         scaler=torch.amp.GradScaler(processes.device.type, enabled=amp_dtype == torch.float16),
         criterion=WeightedBCE(weights).to(processes.device),
         depth_loss=_depth_loss(config, net, train_set).to(processes.device) if config.depth_weight > 0 else None,
-        image_loss=ImagePlaneLoss(_image_weights(train_set)).to(processes.device) if config.image_weight > 0 else None,
         sampler=sampler,
         train_loader=_loader(train_set, batch, processes, sampler=sampler),
         val_loader=_loader(val_share, batch, processes),
@@ -353,14 +351,6 @@ def _log_setup(
     )
     if config.class_weights:
         log("cells of " + ", ".join(f"{name} x{w:g}" for name, w in config.class_weights) + " in the BCE")
-    if run["image_loss_weights"]:
-        log(
-            f"image head: weighted BCE against the front-view labels at stride 4 (weight {config.image_weight:g}); "
-            + "; ".join(
-                f"{name} p={w['positive_fraction']:.4f} positive {w['positive_weight']:.2f}"
-                for name, w in run["image_loss_weights"].items()
-            )
-        )
 
 
 def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
@@ -383,11 +373,6 @@ def _depth_supervision(config: TrainConfig, train_set: FrameDataset) -> str | No
         f"cross-entropy against projected Velodyne returns (weight {config.depth_weight:g}) on {with_depth} of "
         f"{total} training frames; frames without a scan train without the depth loss"
     )
-
-
-def _image_weights(train_set: FrameDataset) -> ChannelWeights:
-    """ENet's weights of the image head's loss, from the training split's front-view fractions."""
-    return ChannelWeights.from_frequencies(OUTPUT_CHANNELS, train_set.prepared.front_fractions())
 
 
 def _depth_loss(config: TrainConfig, net: BEVModNet, train_set: FrameDataset) -> DepthLoss:

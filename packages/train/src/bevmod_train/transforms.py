@@ -59,8 +59,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
     """A sample at the input size, mirrored about its principal point: images, flow (u negated), depth, target, P.
 
     ``item`` holds rgb (3, H, W), motion (flow (2, H, W) or the previous frame), depth (H, W), target (2, ...)
-    and P (3, 4) projecting into the input, perhaps cell_weight (rows, cols) and front (2, H, W); a BEV target
-    and its cell weights mirror about x = 0, an image-plane target and the front-view masks like the images.
+    and P (3, 4) projecting into the input, perhaps cell_weight (rows, cols); a BEV target and its cell weights
+    mirror about x = 0, an image-plane target like the images.
     """
     P = item["P"].double().numpy()
     cx = float(P[0, 2] / P[2, 2])
@@ -76,9 +76,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
         if "cell_weight" in item:
             out["cell_weight"] = item["cell_weight"].flip(-1)
     else:
-        out["target"] = _flip_masks(item["target"], cx)
-    if "front" in item:
-        out["front"] = _flip_masks(item["front"], cx)
+        mirrored = [flip_about_principal_point(t.numpy().view(np.uint8), cx, nearest=True) > 0 for t in item["target"]]
+        out["target"] = torch.from_numpy(np.stack(mirrored))
     out["P"] = torch.from_numpy(flipped_projection(P).astype(np.float32))
     return out
 
@@ -99,23 +98,11 @@ def zoomed(item: dict[str, torch.Tensor], scale: float, bev_target: bool, motion
         out["motion"] = _warp_channels(item["motion"], A) * (scale if motion == "flow" else 1.0)
     out["depth"] = torch.from_numpy(_warp(item["depth"].numpy(), A, nearest=True))
     if not bev_target:
-        out["target"] = _warp_masks(item["target"], A)
-    if "front" in item:
-        out["front"] = _warp_masks(item["front"], A)
+        out["target"] = torch.from_numpy(
+            np.stack([_warp(t.numpy().view(np.uint8), A, nearest=True) > 0 for t in item["target"]])
+        )
     out["P"] = torch.from_numpy((A @ P).astype(np.float32))
     return out
-
-
-def _flip_masks(masks: torch.Tensor, cx: float) -> torch.Tensor:
-    """(C, H, W) bool image-plane masks mirrored about the column u = cx."""
-    return torch.from_numpy(
-        np.stack([flip_about_principal_point(m.numpy().view(np.uint8), cx, nearest=True) > 0 for m in masks])
-    )
-
-
-def _warp_masks(masks: torch.Tensor, A: np.ndarray) -> torch.Tensor:
-    """(C, H, W) bool image-plane masks through the affine ``A``, nearest."""
-    return torch.from_numpy(np.stack([_warp(m.numpy().view(np.uint8), A, nearest=True) > 0 for m in masks]))
 
 
 def _warp(array: np.ndarray, A: np.ndarray, nearest: bool = False) -> np.ndarray:
