@@ -11,6 +11,7 @@ import typer
 from rich.table import Table
 
 from bevmod_cli.ui import RichProgress, out
+from bevmod_model.runtime import choose_device, resolve_precision
 from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
 from bevmod_synth import parse_size
 
@@ -75,8 +76,21 @@ def reproduce(
     _run(out_dir, config, "reproduce")
 
 
+def fp32_note(device: str) -> str | None:
+    """Where training falls back to fp32 on a CPU its minutes about double: say so before they pass."""
+    resolved = choose_device(device)
+    if resolved.type != "cpu" or resolve_precision("auto", resolved) != "fp32":
+        return None
+    return (
+        "note: this CPU computes bf16 neither with AMX nor with AVX512-BF16, so the models train in fp32: expect "
+        "about twice the minutes of a CPU with AMX (README: the demo by CPU)"
+    )
+
+
 def _run(out_dir: Path, config: ChainConfig, what: str) -> None:
     started = time.perf_counter()
+    if (note := fp32_note(config.device)) is not None:
+        out.print(note, highlight=False, markup=False)
     with RichProgress() as progress:
         result = run_chain(out_dir, config, progress)
     minutes = (time.perf_counter() - started) / 60
