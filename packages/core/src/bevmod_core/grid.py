@@ -50,6 +50,11 @@ class BEVGrid:
     def shape(self) -> tuple[int, int]:
         return (self.rows, self.cols)
 
+    @property
+    def symmetric(self) -> bool:
+        """Whether mirroring x -> -x (a horizontal flip of the camera's world) maps the grid onto itself."""
+        return abs(self.x_min + self.x_max) <= 1e-9
+
     def to_pixel(self, x: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Continuous (col, row) pixel coordinates of metric points; cell (r, c) spans [c, c+1) x [r, r+1)."""
         col = (np.asarray(x, dtype=np.float64) - self.x_min) / self.cell

@@ -23,7 +23,7 @@ from bevmod_model.config import ModelConfig
 def check_mirrorable(config: ModelConfig) -> None:
     """Refuse a grid that mirroring about x = 0 would not map onto itself."""
     grid = config.grid
-    if config.head == "bev" and grid.x_min != -grid.x_max:
+    if config.head == "bev" and not grid.symmetric:
         raise ConfigError(
             f"flip averaging mirrors the BEV grid about x = 0, and this network's grid spans x {grid.x_min}.."
             f"{grid.x_max} m"

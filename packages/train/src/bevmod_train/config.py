@@ -145,7 +145,7 @@ class TrainConfig:
                 f"{self.jitter}, {self.warmup_epochs}"
             )
         grid = self.model.grid
-        if self.flip_probability > 0 and abs(grid.x_min + grid.x_max) > 1e-9:
+        if self.flip_probability > 0 and not grid.symmetric:
             raise ConfigError(
                 f"a horizontal flip mirrors the BEV grid about x = 0, and this grid spans x {grid.x_min}..{grid.x_max} m",
                 hint="use a grid symmetric about the camera or flip probability 0",
