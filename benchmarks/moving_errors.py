@@ -63,14 +63,15 @@ def main() -> None:
     for frame in frames:
         moving = frame.probability[0] >= frames.threshold
         static = frame.probability[1] >= frames.threshold
-        false_positive, missed = moving & ~frame.moving, frame.moving & ~moving
+        false_positive, missed = moving & ~frame.moving & ~frame.static, frame.moving & ~moving & ~static
+        near_truth, near_prediction = near(frame.moving, margin), near(moving, margin)
         n["hit"] += int((moving & frame.moving).sum())
-        n["fp: on a static vehicle"] += int((false_positive & frame.static).sum())
-        n["fp: near a moving vehicle"] += int((false_positive & ~frame.static & near(frame.moving, margin)).sum())
-        n["fp: elsewhere"] += int((false_positive & ~frame.static & ~near(frame.moving, margin)).sum())
-        n["miss: predicted static"] += int((missed & static).sum())
-        n["miss: near a moving prediction"] += int((missed & ~static & near(moving, margin)).sum())
-        n["miss: nothing near"] += int((missed & ~static & ~near(moving, margin)).sum())
+        n["fp: on a static vehicle"] += int((moving & ~frame.moving & frame.static).sum())
+        n["fp: near a moving vehicle"] += int((false_positive & near_truth).sum())
+        n["fp: elsewhere"] += int((false_positive & ~near_truth).sum())
+        n["miss: predicted static"] += int((frame.moving & ~moving & static).sum())
+        n["miss: near a moving prediction"] += int((missed & near_prediction).sum())
+        n["miss: nothing near"] += int((missed & ~near_prediction).sum())
         for shift in SHIFTS:
             moved = shifted(moving, *shift)
             overlap[shift] += int((moved & frame.moving).sum())
