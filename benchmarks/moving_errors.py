@@ -1,7 +1,7 @@
 """Where a checkpoint's moving-class errors lie: wrong motion, wrong extent or place, or nothing near.
 
     python benchmarks/moving_errors.py demo/runs/depth/best.pt \\
-        --labels demo/labels.mcap --flow demo/flow.h5 --drives '*_029[7-9]_sync' --drives '*_03??_sync'
+        --labels demo/labels.mcap --flow demo/flow.h5 --drives '*_029[7-9]_sync' --drives '*_03[0-2]?_sync'
 
 At the checkpoint's threshold, on every frame of the given drives (vehicles,
 as `bevmod eval` scores them), the moving cells it gets wrong are split:
@@ -78,6 +78,8 @@ def main() -> None:
             union[shift] += int((moved | frame.moving).sum())
     fp = sum(v for k, v in n.items() if k.startswith("fp"))
     fn = sum(v for k, v in n.items() if k.startswith("miss"))
+    if n["hit"] + fp + fn == 0:
+        raise SystemExit(f"no moving cell, true or predicted, on the {len(frames.samples)} frames of those drives")
 
     def iou_if_right(*parts: str) -> float:
         """The moving IoU with ``parts`` put right: a miss becomes a hit, a false positive goes."""
