@@ -22,13 +22,12 @@ beside no shift.
 
 from __future__ import annotations
 
-import argparse
 from collections import Counter
 
 import cv2
 import numpy as np
 from bench_model import machine
-from scored_frames import ScoredFrames, add_arguments
+from scored_frames import ScoredFrames, argument_parser
 
 
 def near(mask: np.ndarray, cells: int) -> np.ndarray:
@@ -51,8 +50,7 @@ SHIFTS = [(r, c) for r in range(-2, 3) for c in range(-2, 3)]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
+    parser = argument_parser(__doc__)
     parser.add_argument("--margin", type=float, default=2.0, help="metres")
     args = parser.parse_args()
     frames = ScoredFrames(args)
@@ -63,15 +61,15 @@ def main() -> None:
     for frame in frames:
         moving = frame.probability[0] >= frames.threshold
         static = frame.probability[1] >= frames.threshold
-        false_positive, missed = moving & ~frame.moving & ~frame.static, frame.moving & ~moving & ~static
+        false_positive, missed = moving & ~frame.moving, frame.moving & ~moving
         near_truth, near_prediction = near(frame.moving, margin), near(moving, margin)
         n["hit"] += int((moving & frame.moving).sum())
-        n["fp: on a static vehicle"] += int((moving & ~frame.moving & frame.static).sum())
-        n["fp: near a moving vehicle"] += int((false_positive & near_truth).sum())
-        n["fp: elsewhere"] += int((false_positive & ~near_truth).sum())
-        n["miss: predicted static"] += int((frame.moving & ~moving & static).sum())
-        n["miss: near a moving prediction"] += int((missed & near_prediction).sum())
-        n["miss: nothing near"] += int((missed & ~near_prediction).sum())
+        n["fp: on a static vehicle"] += int((false_positive & frame.static).sum())
+        n["fp: near a moving vehicle"] += int((false_positive & ~frame.static & near_truth).sum())
+        n["fp: elsewhere"] += int((false_positive & ~frame.static & ~near_truth).sum())
+        n["miss: predicted static"] += int((missed & static).sum())
+        n["miss: near a moving prediction"] += int((missed & ~static & near_prediction).sum())
+        n["miss: nothing near"] += int((missed & ~static & ~near_prediction).sum())
         for shift in SHIFTS:
             moved = shifted(moving, *shift)
             overlap[shift] += int((moved & frame.moving).sum())

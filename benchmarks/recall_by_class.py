@@ -14,19 +14,16 @@ cells each part holds.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 from bench_model import machine
-from scored_frames import ScoredFrames, add_arguments
+from scored_frames import ScoredFrames, argument_parser
 
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import class_layer_value
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(parser)
+    parser = argument_parser(__doc__)
     parser.add_argument("--near", type=float, default=30.0, help="metres of forward distance")
     args = parser.parse_args()
     frames = ScoredFrames(args)

@@ -20,22 +20,24 @@ import torch
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import LabelsReader, class_layer_value
-from bevmod_core.samples import Sample, usable_samples
+from bevmod_core.samples import usable_samples
 from bevmod_eval.scoring import EvalFrames
 from bevmod_eval.selection import GroundTruth
 from bevmod_model import Checkpoint, Predictor, load_checkpoint
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
+def argument_parser(description: str | None) -> argparse.ArgumentParser:
+    """The options every analysis takes (a checkpoint, its labels and flow, the drives); a script adds its own."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--labels", type=Path, required=True)
     parser.add_argument("--flow", type=Path, required=True)
     parser.add_argument("--drives", action="append", required=True, help="drive names or globs")
+    return parser
 
 
 @dataclass(frozen=True)
 class ScoredFrame:
-    sample: Sample
     probability: np.ndarray  # float32 (2, rows, cols): moving, static
     moving: np.ndarray  # bool (rows, cols), the vehicles' ground truth
     static: np.ndarray
@@ -63,4 +65,4 @@ class ScoredFrames:
             probability = predictor.batch({key: torch.stack([x[key] for x in items]) for key in items[0]})[0]
             for k, sample in enumerate(self.samples[start : start + len(items)]):
                 moving, static, classes = truth(sample.drive, sample.frame)
-                yield ScoredFrame(sample, probability[k].float().numpy(), moving, static, classes)
+                yield ScoredFrame(probability[k].float().numpy(), moving, static, classes)
