@@ -95,8 +95,9 @@ class ChainConfig:
 # training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
 # minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
 # 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (45). The demo scores 32 test drives: a
-# model's moving IoU on groups of 8 of them ranged from 8 to 30 %.
-DEMO = ChainConfig(drives=296, val_drives=8, test_drives=32, frames=8, epochs=4)
+# model's moving IoU on groups of 8 of them ranged from 8 to 30 %. And it validates on 32: the threshold 8 drives chose
+# was 0.2-0.4 too low for other drives (README, "The validation drives"), costing 1 point of moving IoU on average.
+DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
     drives=612,
     val_drives=12,
