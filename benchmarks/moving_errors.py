@@ -1,7 +1,8 @@
 """Where a checkpoint's moving-class errors lie: wrong motion, wrong extent or place, or nothing near.
 
     python benchmarks/moving_errors.py demo/runs/depth/best.pt \\
-        --labels demo/labels.mcap --flow demo/flow.h5 --drives '*_029[7-9]_sync' --drives '*_03[0-2]?_sync'
+        --labels demo/labels.mcap --flow demo/flow.h5 --drives '*_032[1-9]_sync' --drives '*_03[34]?_sync' \\
+        --drives '*_035[0-2]_sync'
 
 At the checkpoint's threshold, on every frame of the given drives (vehicles,
 as `bevmod eval` scores them), the moving cells it gets wrong are split:
