@@ -33,7 +33,10 @@ BINS = 100  # as bevmod_train.metrics: thresholds 0.01 .. 0.99
 
 def parse_set(text: str) -> tuple[str, Path, Path, list[str]]:
     name, _, rest = text.partition("=")
-    labels, flow, globs = rest.split(":", 2)
+    parts = rest.split(":", 2)
+    if not name or len(parts) != 3 or not parts[2]:
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=LABELS:FLOW:GLOB[,GLOB...]")
+    labels, flow, globs = parts
     return name, Path(labels), Path(flow), globs.split(",")
 
 
@@ -42,6 +45,8 @@ def histograms(checkpoint: Path, sets: list[tuple[str, Path, Path, list[str]]]) 
     found: dict[str, ScoreHistogram] = defaultdict(lambda: ScoreHistogram(BINS))
     for name, labels, flow, globs in sets:
         frames = ScoredFrames(argparse.Namespace(checkpoint=checkpoint, labels=labels, flow=flow, drives=globs))
+        if not frames.samples:
+            raise SystemExit(f"set {name}: no labelled frame with flow in {labels} matches {', '.join(globs)}")
         for frame in frames:
             found[name].add(frame.probability[0], frame.moving)
     return found
