@@ -27,8 +27,7 @@ from scored_frames import ScoredFrames
 
 from bevmod_core.metrics import ScoreHistogram
 from bevmod_model import load_checkpoint
-
-BINS = 100  # as bevmod_train.metrics: thresholds 0.01 .. 0.99
+from bevmod_train.metrics import BINS  # the thresholds bevmod train tries: 0.01 .. 0.99
 
 
 def parse_set(text: str) -> tuple[str, Path, Path, list[str]]:
