@@ -97,10 +97,11 @@ class ChainConfig:
 # 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (45). The demo scores 32 test drives: a
 # model's moving IoU on groups of 8 of them ranged from 8 to 30 %. And it validates on 32: the threshold 8 drives chose
 # was 0.2-0.4 too low for other drives (README, "The validation drives"), costing 1 point of moving IoU on average.
+# The reproduction validates on 48 for the same reason (its 12 chose 0.60 where 48 chose 0.76: +1.5 points).
 DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
-    drives=612,
-    val_drives=12,
+    drives=648,
+    val_drives=48,
     test_drives=24,
     frames=8,
     seed=2021,
