@@ -182,7 +182,7 @@ def _run(
     if processes.is_main and parts.history:
         write_metrics(run_dir, parts.history)
         write_curves(run_dir, parts.history)
-        log(f"summary: {json.dumps(summary)}")
+        log(f"summary: {json.dumps({**summary, 'split': {part: _drives(d) for part, d in split.items()}})}")
     return summary
 
 
@@ -316,6 +316,13 @@ def _initialisation(config: TrainConfig) -> str:
     return "from scratch: random weights, no --pretrained file (the paper starts from ImageNet)"
 
 
+def _drives(names: list[str]) -> str:
+    """A split's drives for the log: by name when few; the first and last when many (run.json names them all)."""
+    if len(names) <= 8:
+        return f"drives {', '.join(names)}"
+    return f"{len(names)} drives, {names[0]} .. {names[-1]} (run.json names them)"
+
+
 def _log_setup(
     log: Any, run: dict[str, Any], config: TrainConfig, labels: LabelsReader, processes: distributed.Processes
 ) -> None:
@@ -329,8 +336,8 @@ def _log_setup(
     log(f"initialised {run['initialisation']}")
     classes = ", ".join(VEHICLE_CLASSES) if config.classes == "vehicles" else "all labelled classes"
     log(
-        f"data: {run['samples']['train']} training samples (drives {', '.join(run['split']['train'])}), "
-        f"{run['samples']['val']} validation samples (drives {', '.join(run['split']['val'])}); classes: {classes}"
+        f"data: {run['samples']['train']} training samples ({_drives(run['split']['train'])}), "
+        f"{run['samples']['val']} validation samples ({_drives(run['split']['val'])}); classes: {classes}"
     )
     if model.head == "front":
         log(f"targets: front-view label maps resized to the input size {model.input_size[0]}x{model.input_size[1]}")
