@@ -94,10 +94,10 @@ class ChainConfig:
 # 72 x 16, the reproduction 600 x 4 instead of 150 x 14): a drive costs about a second to make, label and flow, a
 # training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
 # minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
-# 2 CPU cores: under 15 for the demo (about 12), under 60 for the reproduction (45). The demo scores 32 test drives: a
-# model's moving IoU on groups of 8 of them ranged from 8 to 30 %. And it validates on 32: the threshold 8 drives chose
-# was 0.2-0.4 too low for other drives (README, "The validation drives"), costing 1 point of moving IoU on average.
-# The reproduction validates on 48 for the same reason (its 12 chose 0.60 where 48 chose 0.76: +1.5 points).
+# 2 CPU cores with AMX: under 15 for the demo (about 12), under 60 for the reproduction (45; 62.5 in fp32 on AVX2).
+# The demo scores 32 test drives: a model's moving IoU on groups of 8 of them ranged from 8 to 30 %. Both validate on
+# more drives than they once did (the demo 32, not 8; the reproduction 48, not 12): the thresholds the fewer drives
+# chose were too low for other drives (README, "The validation drives"), costing about a point of moving IoU.
 DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4)
 REPRODUCTION = ChainConfig(
     drives=648,
