@@ -20,7 +20,7 @@ from bevmod_model import load_checkpoint
 from bevmod_model.model import ResNet18Encoder
 from bevmod_train.data import prepare
 from bevmod_train.loss import WeightedBCE
-from bevmod_train.run import load_run_config, train
+from bevmod_train.run import _drives, load_run_config, train
 from bevmod_train.state import load_state
 
 
@@ -78,7 +78,14 @@ def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_p
     assert 0 < weights["moving"]["positive_fraction"] < weights["static"]["positive_fraction"]
     log = (folder / "log.txt").read_text()
     assert "initialised from scratch" in log and "resampled by majority of area" in log
+    assert f"10 training samples (drives {DRIVES[0]}, {DRIVES[1]})" in log
     assert load_run_config(folder) == config
+
+
+def test_the_log_names_a_long_split_by_its_count_and_ends():
+    names = [f"2011_09_26_drive_{n:04d}_sync" for n in range(1, 601)]
+    assert _drives(names[:8]) == f"drives {', '.join(names[:8])}"
+    assert _drives(names) == f"600 drives, {names[0]} .. {names[-1]} (run.json names them)"
 
 
 @pytest.mark.parametrize("variant", ["front", "rgb_prev", "rgb", "ipm"])
