@@ -120,12 +120,15 @@ def test_kill_9_of_a_worker_is_one_line_naming_its_drive_and_the_rerun_reuses_th
     assert "labels.mcap.parts/ and reused by a rerun" in lines[0]
     assert not out.exists()
     kept = finished_parts(out)
-    assert kept and not any(name.startswith(drive + ".") for name in kept)
+    assert kept
+    # The killed worker's drive is relabelled, unless the kill came in the instant after its part was complete
+    # (renamed into place, not yet reported): a finished part is whole, and reused like the others.
+    killed_drive_finished = any(name.startswith(drive + ".") for name in kept)
 
     log = Logged()
     summary = label_kitti(long_drives, out, workers=2, progress=log)
     assert sorted(summary.reused) == sorted(name.split(".")[0] for name in kept)
-    assert drive not in summary.reused and len(summary.drives) == 3
+    assert (drive in summary.reused) == killed_drive_finished and len(summary.drives) == 3
     assert any("reused the finished parts of" in line for line in log.lines)
     assert not out.with_name("labels.mcap.parts").exists() and partials(tmp_path) == []
     clean = label_kitti(long_drives, tmp_path / "clean.mcap", workers=2)
