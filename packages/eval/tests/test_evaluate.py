@@ -25,7 +25,7 @@ from bevmod_core.predictions import TOPIC_LABELS_IMAGE, bev_image_topic, bev_top
 from bevmod_eval import Report, evaluate, read_report, scoring
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import label_kitti
-from bevmod_model import Predictor
+from bevmod_model import Predictor, load_checkpoint
 from bevmod_model.runtime import cpu_has_bf16
 
 
@@ -187,15 +187,62 @@ def test_the_same_frames_at_another_precision_are_scored_beside(synthetic, train
     assert 0 < bf16.max_probability_difference < 0.1  # bfloat16 keeps 8 bits of mantissa: close, not equal
 
 
-def test_flip_averaging_is_what_is_scored_and_the_report_says_so(synthetic, trained_run, tmp_path):
-    plain = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "plain", QUICK)
-    config = dataclasses.replace(QUICK, flip_average=True)
-    flipped = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "flipped", config)
+def _moving_iou(report: Report) -> float | None:
+    (result,) = report.checkpoints.values()
+    return result.metrics.overall.moving_iou
+
+
+def test_flip_averaging_is_what_is_scored_beside_the_plain_network_and_the_report_says_so(
+    synthetic, trained_run, tmp_path
+):
+    config = dataclasses.replace(QUICK, precision="fp32", compare_precisions=("fp32",))
+    plain = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "plain", config)
+    forced = dataclasses.replace(config, flip_average=True)
+    flipped = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "flipped", forced)
     (p,), (f,) = plain.checkpoints.values(), flipped.checkpoints.values()
-    assert any(n.startswith("flip averaged") for n in f.notes) and not any("flip" in n for n in p.notes)
-    assert flipped.meta.eval_config["flip_average"] is True and plain.meta.eval_config["flip_average"] is False
+    assert "flip averaged (--flip-average)" in " ".join(f.notes) and not any("flip" in n for n in p.notes)
+    assert flipped.meta.eval_config["flip_average"] is True and plain.meta.eval_config["flip_average"] is None
     # other scores: the network's probabilities are averaged with its mirror's (the same network run twice is not)
     assert f.metrics.pr_curves["moving"].average_precision != p.metrics.pr_curves["moving"].average_precision
+    assert [(s.flip_average, s.threshold) for s in p.precisions] == [(False, 0.4)]
+    scored, without = f.precisions  # the flip-averaged network, then the same frames without flip averaging
+    assert (scored.flip_average, without.flip_average, without.threshold) == (True, False, 0.4)
+    assert without.moving_iou == p.metrics.overall.moving_iou and without.static_iou == p.metrics.overall.static_iou
+    assert without.max_probability_difference > 0
+    assert "| flip averaged |" in (tmp_path / "flipped" / "report.md").read_text()
+
+
+def test_a_checkpoint_that_chose_flip_averaging_is_scored_so_at_the_threshold_chosen_for_it(
+    synthetic, trained_run, tmp_path
+):
+    """The record's choice (made by training on its validation drives) is the default; each setting decides at its
+    own threshold, and --no-flip-average (flip_average=False) scores the plain network at the plain one."""
+    checkpoint = load_checkpoint(trained_run)
+    metrics = {"val_plain_moving_iou_at_threshold": 0.2, "val_flip_moving_iou_at_threshold": 0.25}
+    record = dataclasses.replace(
+        checkpoint.record, flip_average=True, threshold=0.45, threshold_other_flip=0.4, metrics=metrics
+    )
+    chose = random_checkpoint(tmp_path / "chose" / "best.pt", small("flow"), seed=1, record=record)
+    config = dataclasses.replace(QUICK, precision="fp32", compare_precisions=("fp32",))
+    default = evaluate([chose], synthetic.labels, synthetic.flow, tmp_path / "default", config)
+    (result,) = default.checkpoints.values()
+    assert result.threshold == 0.45
+    assert "flip averaged (the checkpoint's choice: validation moving IoU 25.0 % with it, 20.0 % without" in " ".join(
+        result.notes
+    )
+    forced = dataclasses.replace(config, flip_average=True, threshold=0.45)
+    assert _moving_iou(evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "f", forced)) == (
+        result.metrics.overall.moving_iou
+    )  # the same weights flip-averaged at 0.45
+    no_flip = evaluate(
+        [chose], synthetic.labels, synthetic.flow, tmp_path / "no", dataclasses.replace(config, flip_average=False)
+    )
+    (plain,) = no_flip.checkpoints.values()
+    assert plain.threshold == 0.4 and not any("flip" in n for n in plain.notes)
+    assert plain.metrics.overall.moving_iou == _moving_iou(
+        evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "p", config)
+    )
+    assert result.precisions[1].moving_iou == plain.metrics.overall.moving_iou  # the row without it, at 0.4
 
 
 @pytest.mark.skipif(

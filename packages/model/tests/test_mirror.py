@@ -87,3 +87,24 @@ def test_flip_averaging_refuses_a_grid_that_is_not_symmetric_about_the_camera():
     with pytest.raises(ConfigError, match="mirrors the BEV grid about x = 0"):
         Predictor(checkpoint, "cpu", flip_average=True)
     Predictor(checkpoint, "cpu")  # without it the grid is fine
+
+
+def test_a_predictor_flip_averages_where_the_checkpoint_chose_it_each_setting_at_its_own_threshold():
+    plain = checkpoint_of("lift")
+    record = TrainingRecord(variant="lift", threshold=0.7, flip_average=True, threshold_other_flip=0.6)
+    chose = Checkpoint(plain.model, plain.config, record, "test")
+    batch = {"rgb": torch.randn(1, 3, *plain.config.input_size[::-1]), "P": projection(plain.config.input_size)}
+    batch["motion"] = torch.randn(1, 2, *plain.config.input_size[::-1])
+    default = Predictor(chose, "cpu")
+    assert (default.flip_average, default.threshold) == (True, 0.7)
+    assert torch.equal(default.network(batch), Predictor(plain, "cpu", flip_average=True).network(batch))
+    without = Predictor(chose, "cpu", flip_average=False)
+    assert (without.flip_average, without.threshold) == (False, 0.6)
+    assert torch.equal(without.network(batch), Predictor(plain, "cpu").network(batch))
+    assert Predictor(chose, "cpu", threshold=0.3, flip_average=False).threshold == 0.3  # a given threshold wins
+    # a checkpoint that measured only one setting decides the other at the threshold it has
+    only = Checkpoint(plain.model, plain.config, TrainingRecord(threshold=0.55), "test")
+    assert Predictor(only, "cpu", flip_average=True).threshold == 0.55
+    assert TrainingRecord.from_dict(record.to_dict()) == record
+    with pytest.raises(ConfigError, match=r"decision threshold 1.2 is not in \(0, 1\)"):
+        TrainingRecord(threshold_other_flip=1.2)

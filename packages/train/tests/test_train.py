@@ -19,7 +19,9 @@ from bevmod_label import label_kitti
 from bevmod_model import load_checkpoint
 from bevmod_model.model import ResNet18Encoder
 from bevmod_train.data import prepare
+from bevmod_train.loop import Decision
 from bevmod_train.loss import WeightedBCE
+from bevmod_train.metrics import IoUCounter
 from bevmod_train.run import _drives, load_run_config, train
 from bevmod_train.state import load_state
 
@@ -132,6 +134,50 @@ def test_resume_refuses_another_configuration_or_other_inputs(three_drives, kitt
         run(other, tmp_path / "run", config, resume=True)
     with pytest.raises(InputError, match=r"no run\.json"):
         run(three_drives, tmp_path / "nothing", config, resume=True)
+
+
+def _counter(moving_prob: list[float]) -> IoUCounter:
+    """Four cells, the first two moving; ``moving_prob`` the moving channel's probabilities."""
+    counter = IoUCounter(2, torch.device("cpu"))
+    prob = torch.tensor([moving_prob, [0.5] * 4]).reshape(1, 2, 1, 4)
+    target = torch.tensor([[1.0, 1.0, 0.0, 0.0], [0.0] * 4]).reshape(1, 2, 1, 4)
+    counter.update(torch.logit(prob), target)
+    return counter
+
+
+def test_the_decision_keeps_flip_averaging_only_where_it_scores_better_on_validation():
+    plain, flipped = _counter([0.9, 0.2, 0.6, 0.1]), _counter([0.9, 0.8, 0.1, 0.1])
+    decision = Decision.choose(plain, flipped)  # plain: 2/3 at best (0.6 on, or 0.2 off); flipped: all right
+    assert (decision.flip_average, decision.moving_iou, decision.flip_moving_iou) == (True, 1.0, 1.0)
+    assert 0.1 < decision.threshold <= 0.8 and decision.plain_moving_iou == pytest.approx(2 / 3)
+    assert decision.other_threshold == plain.score_histogram(0).best_threshold()[0]
+    kept = Decision.choose(flipped, plain)  # flip averaging scoring worse: the plain network, its threshold
+    assert (kept.flip_average, kept.moving_iou, kept.other_threshold) == (False, 1.0, decision.other_threshold)
+    assert not Decision.choose(plain, plain).flip_average  # a tie keeps the network that does half the work
+    alone = Decision.choose(plain, None)
+    assert (alone.flip_average, alone.other_threshold, alone.flip_moving_iou) == (False, None, None)
+
+
+@pytest.mark.parametrize("flip_average", ["auto", "off"])
+def test_each_epoch_is_validated_with_and_without_flip_averaging_and_its_checkpoint_keeps_the_better(
+    three_drives, tmp_path, flip_average
+):
+    run(three_drives, tmp_path / "run", small_config(flip_average=flip_average))
+    rows = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    record = load_checkpoint(tmp_path / "run" / "last.pt").record
+    for row in rows:
+        plain, flipped = row["val_plain_moving_iou_at_threshold"], row["val_flip_moving_iou_at_threshold"]
+        assert plain is not None and 0 <= plain <= 1
+        if flip_average == "off":
+            assert flipped is None and row["val_other_threshold"] is None and not row["val_flip_average"]
+            continue
+        assert 0 <= flipped <= 1
+        assert row["val_flip_average"] == (flipped > plain)
+        assert row["val_moving_iou_at_threshold"] == max(plain, flipped)
+    last = rows[-1]
+    assert (record.flip_average, record.threshold) == (last["val_flip_average"], last["val_threshold"])
+    assert record.threshold_other_flip == last["val_other_threshold"]
+    assert record.metrics["val_moving_iou_at_threshold"] == last["val_moving_iou_at_threshold"]
 
 
 def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(three_drives, tmp_path, monkeypatch):

@@ -46,12 +46,14 @@ def eval_checkpoints(
         typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
     ] = None,
     flip_average: Annotated[
-        bool,
+        bool | None,
         typer.Option(
-            "--flip-average",
-            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed so).",
+            "--flip-average/--no-flip-average",
+            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed "
+            "so), or not (default: what each checkpoint chose on its validation drives).",
+            show_default=False,
         ),
-    ] = False,
+    ] = None,
     calibration_frames: Annotated[
         int, typer.Option("--calibration-frames", help="Training-drive frames that --precision int8 calibrates on.")
     ] = EvalConfig.calibration_frames,

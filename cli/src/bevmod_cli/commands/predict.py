@@ -41,11 +41,14 @@ def predict(
         ),
     ] = None,
     flip_average: Annotated[
-        bool,
+        bool | None,
         typer.Option(
-            "--flip-average", help="Also run each frame's mirror image and average the two outputs (twice the work)."
+            "--flip-average/--no-flip-average",
+            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed "
+            "so), or not (default: what each checkpoint chose on its validation drives).",
+            show_default=False,
         ),
-    ] = False,
+    ] = None,
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:

@@ -21,7 +21,7 @@ from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import BEVGrid, GridResampler
 from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig
-from bevmod_model import Checkpoint, Predictor, load_checkpoint
+from bevmod_model import Checkpoint, Predictor, TrainingRecord, load_checkpoint
 from bevmod_model.runtimes import INT8, Calibration
 
 
@@ -64,13 +64,13 @@ def open_checkpoint(
     threshold: float | None,
     runtime: str = "torch",
     calibration: Callable[[Checkpoint], Calibration] | None = None,
-    flip_average: bool = False,
+    flip_average: bool | None = None,
 ) -> Evaluated:
     """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
 
     ``runtime`` other than "torch" exports the network to a temporary ONNX file for that runtime
     (`bevmod_model.runtimes`); the predictor's other steps stay the same. ``calibration`` gives the batches
-    that precision int8 quantizes the network on.
+    that precision int8 quantizes the network on. ``flip_average`` None: as the checkpoint chose.
     """
     checkpoint = load_checkpoint(path, map_location="cpu")
     record = checkpoint.record
@@ -105,8 +105,9 @@ def open_checkpoint(
     predictor = Predictor(
         checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches, flip_average=flip_average
     )
-    if flip_average:
-        notes.append("flip averaged: each frame and its mirror image through the network, the outputs averaged")
+    if predictor.flip_average:
+        notes.append(f"flip averaged ({flip_source(record, flip_average)}): each frame and its mirror image through "
+                     "the network, the outputs averaged")  # fmt: skip
     if batches:
         notes.append(f"int8 calibrated on {sum(len(b['rgb']) for b in batches)} frames of its training drives")
     if threshold is not None:
@@ -116,6 +117,19 @@ def open_checkpoint(
     else:
         source = "the default 0.5 (the checkpoint records no chosen threshold)"
     return Evaluated(path.stem, path, checkpoint, predictor, source, notes)
+
+
+def flip_source(record: TrainingRecord, flip_average: bool | None) -> str:
+    """Why flip averaging is on: the option, or the checkpoint's choice with the validation figures behind it."""
+    if flip_average is not None:
+        return "--flip-average"
+    plain, flipped = (
+        record.metrics.get(k) for k in ("val_plain_moving_iou_at_threshold", "val_flip_moving_iou_at_threshold")
+    )
+    if plain is None or flipped is None:
+        return "the checkpoint's choice"
+    return (f"the checkpoint's choice: validation moving IoU {100 * flipped:.1f} % with it, {100 * plain:.1f} % "
+            "without, each at its own threshold")  # fmt: skip
 
 
 def unique_names(evaluated: list[Evaluated]) -> list[Evaluated]:

@@ -81,7 +81,9 @@ class EvalConfig:
     workers: int = 0  # data-loader worker processes
     classes: str = "vehicles"  # ground-truth classes scored: "vehicles" (Car, Van, Truck; the paper's) or "all"
     threshold: float | None = None  # on each channel's sigmoid; None: each checkpoint's own (chosen on validation)
-    flip_average: bool = False  # also each frame's mirror image, the outputs averaged (bevmod_model.mirror)
+    # Also each frame's mirror image, the outputs averaged (bevmod_model.mirror); None: as each checkpoint chose on
+    # its validation drives. Where it is on, the same frames are also scored without it.
+    flip_average: bool | None = None
     range_step: float = 10.0  # metres per forward bin (the paper's Table 3)
     pr_bins: int = 100
     shown_hard: int = 2
@@ -198,7 +200,10 @@ def evaluate(
             item.name: BevMetrics(grid, classes, item.predictor.threshold, config.range_step, config.pr_bins)
             for item in evaluated
         }
-        checks = {item.name: precision_checks(item, config.precisions_compared(device)) for item in evaluated}
+        checks = {
+            item.name: precision_checks(item, config.precisions_compared(device), config.threshold)
+            for item in evaluated
+        }
         with predictions_file(out_dir, grid, provenance, config.predictions) as writer:
             score(labels, flow, evaluated, samples, truth, metrics, checks, writer, config.batch_size, config.workers,
                   progress)  # fmt: skip
@@ -261,7 +266,7 @@ def _precisions(item: Evaluated, summary: MetricsSummary, checks: list[Precision
     predictor = item.predictor
     main = PrecisionScore(
         predictor.precision, overall.moving_iou, overall.static_iou, overall.mean_iou_moving_static, 0.0,
-        predictor.runtime,
+        predictor.runtime, predictor.flip_average, predictor.threshold,
     )  # fmt: skip
     return [main, *(check.score() for check in checks)]
 

@@ -182,11 +182,12 @@ def render_markdown(report: Report) -> str:
         "",
         f"![precision-recall curves]({figures.pr_curves})",
         "",
-        "## Numeric precision",
+        "## Numeric precision and flip averaging",
         "",
         "The same checkpoint on the same frames at each precision (bf16: autocast to bfloat16 with channels-last "
         "memory; int8: quantized by NNCF in OpenVINO, calibrated on frames of its training drives), decided at the "
-        "same threshold; IoUs in %, and the largest difference of any probability from the first row's.",
+        "same threshold, and where it is flip-averaged also without that, at the threshold chosen for it; IoUs in "
+        "%, and the largest difference of any probability from the first row's.",
         "",
         _precision_table(report),
         "",
@@ -241,15 +242,18 @@ def _comparison_table(report: Report) -> str:
 
 def _precision_table(report: Report) -> str:
     rows = [
-        [f"`{name}`", score.precision, score.runtime, pct(score.mean_iou_moving_static), pct(score.moving_iou), pct(score.static_iou),
-         f"{score.max_probability_difference:.4f}",
+        [f"`{name}`", score.precision, score.runtime, "yes" if score.flip_average else "no",
+         "" if score.threshold is None else f"{score.threshold:g}", pct(score.mean_iou_moving_static),
+         pct(score.moving_iou), pct(score.static_iou), f"{score.max_probability_difference:.4f}",
          *[fps(result.speed.model[b].fps) if i == 0 else "" for b in report.meta.speed["batch_sizes"][:1]]]
         for name, result in report.checkpoints.items()
         for i, score in enumerate(result.precisions)
     ]  # fmt: skip
     return table(
-        ["checkpoint", "precision", "runtime", "mIoU", "moving IoU", "static IoU", "max |Δp|", "fps model b1"], rows
-    )
+        ["checkpoint", "precision", "runtime", "flip averaged", "threshold", "mIoU", "moving IoU", "static IoU",
+         "max |Δp|", "fps model b1"],
+        rows,
+    )  # fmt: skip
 
 
 def _grid_text(grid: dict[str, float]) -> str:

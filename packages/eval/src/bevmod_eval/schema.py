@@ -129,7 +129,8 @@ class ShownFrameRecord:
 
 @dataclass(frozen=True)
 class PrecisionScore:
-    """The same checkpoint on the same frames at another numeric precision: what speed costs in IoU."""
+    """The same checkpoint on the same frames at another numeric precision, or without flip averaging: what speed
+    costs in IoU, and what averaging with the mirror image gives."""
 
     precision: str
     moving_iou: float | None
@@ -137,6 +138,8 @@ class PrecisionScore:
     mean_iou_moving_static: float | None
     max_probability_difference: float  # largest |p - p_reference| over every cell of every frame
     runtime: str = "torch"  # the runtime it ran in (int8 runs in openvino)
+    flip_average: bool = False
+    threshold: float | None = None  # the decision threshold it was scored at (None in reports before it was kept)
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ Inputs are made from the labels MCAP and the flow cache by
 augmentation), probabilities by `Predictor.batch` (as `bevmod predict` makes
 them, IPM included for a front head). predictions.mcap is written on the way.
 The same frames are also predicted at the other precisions asked for, to put
-the IoU that speed costs beside the figures.
+the IoU that speed costs beside the figures, and without flip averaging where
+it is on, to show what it gives.
 """
 
 from __future__ import annotations
@@ -60,7 +61,8 @@ class EvalFrames(Dataset):
 
 @dataclass
 class PrecisionCheck:
-    """One checkpoint again at another precision: cell counts at its threshold, and the largest difference."""
+    """One checkpoint again at another precision (or flip setting): cell counts at its threshold, and the largest
+    difference from the scored probabilities."""
 
     predictor: Predictor
     moving: Confusion = field(default_factory=Confusion)
@@ -81,6 +83,8 @@ class PrecisionCheck:
             mean_defined(self.moving.iou, self.static.iou),
             self.max_difference,
             self.predictor.runtime,
+            self.predictor.flip_average,
+            self.predictor.threshold,
         )
 
 
@@ -108,18 +112,22 @@ def calibration_frames(
     return batches
 
 
-def precision_checks(item: Evaluated, precisions: tuple[str, ...]) -> list[PrecisionCheck]:
-    """A second network per other precision (its own copy: channels-last conversion happens in place)."""
+def precision_checks(item: Evaluated, precisions: tuple[str, ...], threshold: float | None) -> list[PrecisionCheck]:
+    """A second network per other precision (its own copy: channels-last conversion happens in place), and where
+    the scored one flip-averages, one without it (at the scored precision; fp32 where another runtime scored),
+    decided at the threshold chosen for that (``threshold``: the one given for all, else each setting's own). All
+    in torch."""
     main = item.predictor
+    settings = [(precision, main.flip_average) for precision in precisions if precision != main.precision]
+    if main.flip_average:
+        settings.append((main.precision if main.runtime == "torch" else "fp32", False))
     checks = []
-    for precision in precisions:
-        if precision == main.precision:
-            continue
+    for precision, flip in settings:
         checkpoint = load_checkpoint(item.path, map_location="cpu")
-        predictor = Predictor(
-            checkpoint, main.device, precision, main.flow, main.threshold, flip_average=main.flip_average
+        decide_at = main.threshold if flip == main.flip_average else threshold
+        checks.append(
+            PrecisionCheck(Predictor(checkpoint, main.device, precision, main.flow, decide_at, flip_average=flip))
         )
-        checks.append(PrecisionCheck(predictor))
     return checks
 
 

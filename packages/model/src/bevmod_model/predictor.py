@@ -9,9 +9,12 @@ the sigmoid, and for a front-view head the IPM projection onto the road (the
 paper's baseline). `bevmod eval` scores and times through these methods,
 `bevmod predict` and the demo run them frame by frame, so what is reported is
 what runs. Decisions use the threshold the checkpoint carries (chosen on its
-validation drives) unless another is given. With ``flip_average`` the network
+validation drives) unless another is given. With flip averaging the network
 also sees each frame's mirror image, and the two outputs are averaged
-(`bevmod_model.mirror`): twice the network's work for a better estimate.
+(`bevmod_model.mirror`): twice the network's work for a better estimate. It
+is on where the checkpoint chose it on its validation drives
+(``record.flip_average``) unless ``flip_average`` says otherwise, and each
+setting decides at the threshold chosen for it.
 
 The network runs in a runtime: ``torch`` (the checkpoint's module), or the
 network exported to ONNX and run by ``onnxruntime`` or ``openvino``
@@ -72,16 +75,17 @@ class Predictor:
         runtime: str = "torch",
         exported: str | Path | None = None,
         calibration: Calibration | None = None,
-        flip_average: bool = False,
+        flip_average: bool | None = None,
     ):
-        if flip_average:
+        record = checkpoint.record
+        self.flip_average = record.flip_average if flip_average is None else flip_average
+        if self.flip_average:
             check_mirrorable(checkpoint.config)
         self.checkpoint = checkpoint
-        self.flip_average = flip_average
         self.config = checkpoint.config
         self.device = device if isinstance(device, torch.device) else choose_device(device)
         self.flow = flow
-        self.threshold = checkpoint.record.threshold if threshold is None else threshold
+        self.threshold = record.threshold_for(self.flip_average) if threshold is None else threshold
         self.runtime = runtime
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
         self.precision = runtime_precision(runtime, precision, self.device, checkpoint.config)

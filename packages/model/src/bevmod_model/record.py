@@ -42,6 +42,10 @@ class TrainingRecord:
     val_drives: tuple[str, ...] = ()
     threshold: float = DEFAULT_THRESHOLD  # decision threshold on the moving/static sigmoids, chosen on val_drives
     threshold_chosen_on: str | None = None  # how the threshold was chosen, in words; None: the default 0.5
+    # Flip averaging (bevmod_model.mirror) at inference: on where it scored better on val_drives; ``threshold`` is
+    # the one chosen for this setting, ``threshold_other_flip`` the one chosen for the other (None: not measured).
+    flip_average: bool = False
+    threshold_other_flip: float | None = None
     epoch: int | None = None
     metrics: dict[str, Any] = field(default_factory=dict)  # validation figures of that epoch
     best: dict[str, Any] = field(default_factory=dict)  # the run's best epoch so far
@@ -58,8 +62,15 @@ class TrainingRecord:
             value = getattr(self, name)
             if isinstance(value, dict):
                 object.__setattr__(self, name, ArtifactRef(**value))
-        if not 0 < self.threshold < 1:
-            raise ConfigError(f"decision threshold {self.threshold} is not in (0, 1)")
+        for threshold in (self.threshold, self.threshold_other_flip):
+            if threshold is not None and not 0 < threshold < 1:
+                raise ConfigError(f"decision threshold {threshold} is not in (0, 1)")
+
+    def threshold_for(self, flip_average: bool) -> float:
+        """The threshold chosen for this flip setting; the recorded one where the other was not measured."""
+        if flip_average == self.flip_average or self.threshold_other_flip is None:
+            return self.threshold
+        return self.threshold_other_flip
 
     @property
     def known_inputs(self) -> bool:

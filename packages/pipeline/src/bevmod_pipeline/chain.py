@@ -219,7 +219,8 @@ def _train_variant(
     best = summary["best"] or {}
     iou = best.get("val_moving_iou_at_threshold")
     return (f"train {variant}: {summary['status']}, {summary['epochs_done']} epochs"
-            + ("" if iou is None else f", best validation moving IoU {100 * iou:.1f} % (epoch {best['epoch']})")
+            + ("" if iou is None else f", best validation moving IoU {100 * iou:.1f} % (epoch {best['epoch']}"
+               + (", flip-averaged" if best.get("val_flip_average") else "") + ")")
             + f", in {run_dir}")  # fmt: skip
 
 
@@ -237,7 +238,7 @@ Made by `bevmod` ({command}); the configuration is in `chain.json`.
 | `report/report.json` | every figure of the report, with its provenance | any JSON reader |
 | `report/predictions.mcap` | predicted BEV layers on the labels' timestamps | Foxglove, beside `labels.mcap` |
 
-Training drives: {train}. Validation drives (best epoch, decision threshold): {validation}. Test drives (another
+Training drives: {train}. Validation drives (best epoch, decision threshold, flip averaging): {validation}. Test drives (another
 seed; the report scores these only): {test}.
 """
 

@@ -74,15 +74,16 @@ def predict(
     precision: str = "auto",
     runtime: str = "torch",
     exported: str | Path | None = None,
-    flip_average: bool = False,
+    flip_average: bool | None = None,
     progress: Progress | None = None,
 ) -> PredictSummary:
     """Predict every frame of ``source`` (a KITTI raw root or drive folder, or a labels MCAP) into ``out_dir``.
 
     ``threshold`` None decides at the checkpoint's own threshold (chosen on its validation drives).
     ``runtime`` "onnxruntime" or "openvino" runs the network exported to ONNX: ``exported``, a file `bevmod export`
-    made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`). ``flip_average`` also
-    runs each frame's mirror image and averages the two outputs (`bevmod_model.mirror`).
+    made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`). ``flip_average`` True
+    also runs each frame's mirror image and averages the two outputs (`bevmod_model.mirror`), False does not;
+    None does what the checkpoint chose on its validation drives.
     """
     if threshold is not None and not 0 < threshold < 1:
         raise ConfigError(f"threshold must be in (0, 1), got {threshold}")
@@ -97,7 +98,7 @@ def predict(
     provenance = make_provenance(
         "predict",
         {"threshold": predictor.threshold, "precision": predictor.precision, "runtime": predictor.runtime,
-         "flip_average": flip_average, "flow": dataclasses.asdict(flow_config) if flow_config else None,
+         "flip_average": predictor.flip_average, "flow": dataclasses.asdict(flow_config) if flow_config else None,
          "model": config.to_dict()},
         {"checkpoint": sha256_file(Path(checkpoint_path)), "source": str(source)},
     )  # fmt: skip

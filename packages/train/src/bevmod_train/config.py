@@ -47,6 +47,7 @@ CLASS_SETS = ("vehicles", "all")
 OPTIMIZERS = ("ranger", "adamw")
 SCHEDULES = ("flat_cos", "cosine", "constant")
 DEVICES = ("auto", "cpu", "cuda")
+FLIP_AVERAGE = ("auto", "off")
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,9 @@ class TrainConfig:
     ] = ()  # drive names or globs held out for validation; () with no split file: the last drive
     split_file: str | None = None  # JSON {"train": [...], "val": [...]} of drive names or globs
     flip_probability: float = 0.5  # horizontal flip about the principal point (see README, "Augmentation")
+    # Flip averaging at inference (bevmod_model.mirror): "auto" scores each validation pass also flip-averaged and
+    # the checkpoint keeps the better setting with its threshold (see README, "Flip averaging"); "off" never.
+    flip_average: str = "auto"
     jitter: float = 0.2  # photometric: brightness, contrast and saturation factors in [1 - jitter, 1 + jitter]
     zoom: float = 0.0  # focal length times a factor in [1 - zoom, 1 + zoom], P told (views "ipm", "lift" only)
     seed: int = 0
@@ -99,6 +103,7 @@ class TrainConfig:
             "optimizer": OPTIMIZERS,
             "schedule": SCHEDULES,
             "device": DEVICES,
+            "flip_average": FLIP_AVERAGE,
         }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
@@ -152,6 +157,11 @@ class TrainConfig:
             )
         if self.val_drives and self.split_file:
             raise ConfigError("give validation drives or a split file, not both")
+
+    @property
+    def measures_flip_average(self) -> bool:
+        """Whether validation also scores flip-averaged: "auto", on a grid that mirrors onto itself."""
+        return self.flip_average == "auto" and (self.model.head != "bev" or self.model.grid.symmetric)
 
     def with_changes(self, **changes: Any) -> TrainConfig:
         return dataclasses.replace(self, **changes)

@@ -17,6 +17,7 @@ from torch.utils.data import DataLoader
 
 from bevmod_core.progress import Progress
 from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
+from bevmod_model.mirror import mirrored_inputs, unmirror
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
 from bevmod_train.loss import DepthLoss, WeightedBCE, soft_dice_loss
@@ -90,11 +91,11 @@ def fit(p: Parts, start_epoch: int) -> str:
             samples_per_s = (step + 1) * batch["rgb"].shape[0] * world / seconds
             p.progress.advance(key)
             show_status(p.progress, key, f"loss {value:.4f}  {samples_per_s:.1f} samples/s")
-        val = evaluate(p)
+        val, val_flipped = evaluate(p)
         if not math.isfinite(val.loss()):
             return stop(p, f"non-finite validation loss after epoch {epoch + 1}")
         moving_iou, static_iou = val.iou()
-        threshold, moving_iou_at_threshold = val.score_histogram(0).best_threshold()
+        decision = Decision.choose(val, val_flipped)
         p.history.append(
             {
                 "epoch": epoch + 1,
@@ -102,8 +103,7 @@ def fit(p: Parts, start_epoch: int) -> str:
                 "val_loss": val.loss(),
                 "val_moving_iou": moving_iou,
                 "val_static_iou": static_iou,
-                "val_threshold": threshold,
-                "val_moving_iou_at_threshold": moving_iou_at_threshold,
+                **decision.metrics(),
                 "lr": p.scheduler.get_last_lr()[0],
                 "samples_per_s": samples_per_s,
                 "seconds": time.perf_counter() - started,
@@ -111,19 +111,63 @@ def fit(p: Parts, start_epoch: int) -> str:
         )
         p.log(
             f"epoch {epoch + 1}/{p.config.epochs}: train loss {loss_sum / steps:.4f}, val loss {val.loss():.4f}, "
-            f"val moving IoU {_text(moving_iou)} ({_text(moving_iou_at_threshold)} at threshold {threshold:.2f}), "
-            f"static IoU {_text(static_iou)}, {samples_per_s:.1f} samples/s"
+            f"val moving IoU {_text(moving_iou)} ({decision.text()}), static IoU {_text(static_iou)}, "
+            f"{samples_per_s:.1f} samples/s"
         )
+        moving_iou_at_threshold = decision.moving_iou
         best = p.best["val_moving_iou_at_threshold"]
         improved = moving_iou_at_threshold is not None and (best is None or moving_iou_at_threshold > best)
         if improved or p.best["epoch"] is None:  # the first epoch always makes best.pt, so a finished run has one
-            p.best = {"epoch": epoch + 1, "val_moving_iou_at_threshold": moving_iou_at_threshold}
+            p.best = {"epoch": epoch + 1, "val_moving_iou_at_threshold": moving_iou_at_threshold,
+                      "val_flip_average": decision.flip_average}  # fmt: skip
         if p.processes.is_main:
             save_epoch(p, epoch + 1, improved=p.best["epoch"] == epoch + 1)
         if (stopped := early_stop(p, epoch + 1)) is not None:
             p.log(stopped)
             return stopped
     return "completed"
+
+
+@dataclass(frozen=True)
+class Decision:
+    """How an epoch's checkpoint decides: the threshold with the best validation moving IoU, without flip averaging
+    and with it (where measured), and the better of the two."""
+
+    threshold: float
+    moving_iou: float | None
+    flip_average: bool
+    other_threshold: float | None  # the best threshold of the other flip setting (None: not measured)
+    plain_moving_iou: float | None
+    flip_moving_iou: float | None
+
+    @classmethod
+    def choose(cls, plain: IoUCounter, flipped: IoUCounter | None) -> Decision:
+        plain_threshold, plain_iou = plain.score_histogram(0).best_threshold()
+        if flipped is None:
+            return cls(plain_threshold, plain_iou, False, None, plain_iou, None)
+        flip_threshold, flip_iou = flipped.score_histogram(0).best_threshold()
+        if flip_iou is not None and (plain_iou is None or flip_iou > plain_iou):  # a tie keeps the cheaper one
+            return cls(flip_threshold, flip_iou, True, plain_threshold, plain_iou, flip_iou)
+        return cls(plain_threshold, plain_iou, False, flip_threshold, plain_iou, flip_iou)
+
+    def metrics(self) -> dict[str, Any]:
+        return {
+            "val_threshold": self.threshold,
+            "val_moving_iou_at_threshold": self.moving_iou,
+            "val_flip_average": self.flip_average,
+            "val_other_threshold": self.other_threshold,
+            "val_plain_moving_iou_at_threshold": self.plain_moving_iou,
+            "val_flip_moving_iou_at_threshold": self.flip_moving_iou,
+        }
+
+    def text(self) -> str:
+        chosen = f"{_text(self.moving_iou)} at threshold {self.threshold:.2f}"
+        if self.other_threshold is None:
+            return chosen
+        other = self.plain_moving_iou if self.flip_average else self.flip_moving_iou
+        with_or_without = ("with", "without") if self.flip_average else ("without", "with")
+        return (f"{chosen} {with_or_without[0]} flip averaging, {_text(other)} at {self.other_threshold:.2f} "
+                f"{with_or_without[1]}")  # fmt: skip
 
 
 def early_stop(p: Parts, epochs_done: int) -> str | None:
@@ -156,21 +200,34 @@ def autocast(device: torch.device, dtype: torch.dtype | None) -> contextlib.Abst
 
 
 @torch.no_grad()
-def evaluate(p: Parts) -> IoUCounter:
-    """Loss and IoU over the validation split; each process scores its share, the counts are summed."""
+def evaluate(p: Parts) -> tuple[IoUCounter, IoUCounter | None]:
+    """Loss and IoU over the validation split, and flip-averaged (`bevmod_model.mirror`, as eval and predict run
+    it) where the configuration measures that; each process scores its share, the counts are summed."""
     if p.processes.world > 1:  # the same BatchNorm statistics everywhere: rank 0's, as in its checkpoint
         for buffer in p.net.buffers():
             dist.broadcast(buffer, src=0)
     p.net.eval()
-    counter = IoUCounter(2, p.processes.device)
+    device, head, motion = p.processes.device, p.config.model.head, p.config.model.motion
+    counter = IoUCounter(2, device)
+    flipped = IoUCounter(2, device) if p.config.measures_flip_average else None
     for batch in p.val_loader:
-        batch = to_device(batch, p.processes.device, p.amp_dtype)
-        with autocast(p.processes.device, p.amp_dtype):
+        batch = to_device(batch, device, p.amp_dtype)
+        with autocast(device, p.amp_dtype):
             logits = p.net(batch["rgb"], batch.get("motion"), batch["P"])
         counter.update(logits, batch["target"], p.criterion(logits, batch["target"]))
+        if flipped is not None:
+            mirrored = to_device(mirrored_inputs(batch, motion), device, p.amp_dtype)
+            with autocast(device, p.amp_dtype):
+                mirror_logits = p.net(mirrored["rgb"], mirrored.get("motion"), mirrored["P"])
+            prob = (
+                torch.sigmoid(logits.float()) + unmirror(torch.sigmoid(mirror_logits.float()), batch["P"], head)
+            ) / 2
+            flipped.update(torch.logit(prob, eps=1e-6), batch["target"])
     p.net.train()
-    sum_over_processes(counter.tensors(), p.processes)
-    return counter
+    for one in (counter, flipped):
+        if one is not None:
+            sum_over_processes(one.tensors(), p.processes)
+    return counter, flipped
 
 
 def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
@@ -183,7 +240,10 @@ def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
         best=p.best,
         threshold=metrics["val_threshold"],
         threshold_chosen_on=f"the validation drives ({', '.join(p.record.val_drives)}): the highest moving IoU "
-        "over thresholds 0.01 .. 0.99 at this epoch",
+        "over thresholds 0.01 .. 0.99 at this epoch"
+        + (", with flip averaging and without, the better kept" if metrics.get("val_other_threshold") else ""),
+        flip_average=metrics.get("val_flip_average", False),
+        threshold_other_flip=metrics.get("val_other_threshold"),
     )
     save_checkpoint(p.run_dir / "last.pt", p.net, p.config.model, record)
     if improved:

@@ -29,7 +29,7 @@ class IoUCounter:
         self.histograms = torch.zeros(channels, 2, BINS, dtype=torch.float64, device=device)  # positive, negative
 
     @torch.no_grad()
-    def update(self, logits: torch.Tensor, target: torch.Tensor, loss: torch.Tensor) -> None:
+    def update(self, logits: torch.Tensor, target: torch.Tensor, loss: torch.Tensor | None = None) -> None:
         prob = torch.sigmoid(logits.float())
         predicted = prob >= self.threshold
         truth = target > 0.5
@@ -42,7 +42,8 @@ class IoUCounter:
         self.counts[1] += (predicted & ~truth).sum(dim=dims).double()
         self.counts[2] += (~predicted & truth).sum(dim=dims).double()
         self.cells += truth[:, 0].numel()
-        self.loss_sum += loss.detach().double() * logits.shape[0]
+        if loss is not None:  # the flip-averaged counter (bevmod_train.loop.evaluate) counts no loss
+            self.loss_sum += loss.detach().double() * logits.shape[0]
         self.samples += logits.shape[0]
 
     def tensors(self) -> list[torch.Tensor]:
