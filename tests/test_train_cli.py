@@ -76,6 +76,9 @@ def test_refusals_are_one_line(inputs, tmp_path):
     assert "training split is empty" in _error_line(
         bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--preset", "tiny", "--val-drives", "*")
     )
+    assert "flip_average 'always' is not one of auto, off" in _error_line(
+        bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--preset", "tiny", "--flip-average", "always")
+    )
     assert "preset 'huge' is not one of paper, tiny" in _error_line(
         bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--preset", "huge")
     )

@@ -136,15 +136,19 @@ def test_eval_predict_and_the_demo_table_agree_on_the_same_frames(chain, tmp_pat
 def test_flip_averaged_predictions_of_eval_and_predict_agree_and_differ_from_plain_ones(chain, tmp_path):
     drive = chain.report.meta.frames.drives[0]
     checkpoint = chain.runs["depth"] / "best.pt"
-    config = EvalConfig(
-        drives=(drive,), flip_average=True, speed_batch_sizes=(1,), speed_iterations=1, pipeline_frames=1
+    found = {}
+    for flip in (True, False):  # forced either way, whatever the checkpoint chose
+        config = EvalConfig(
+            drives=(drive,), flip_average=flip, speed_batch_sizes=(1,), speed_iterations=1, pipeline_frames=1
+        )
+        evaluate([checkpoint], chain.labels, chain.flow, tmp_path / f"report-{flip}", config)
+        predict(checkpoint, chain.labels, tmp_path / f"predict-{flip}", drives=drive, flip_average=flip)
+        from_eval = _moving_probabilities(tmp_path / f"report-{flip}" / "predictions.mcap", bev_topic("depth-best"))
+        from_predict = _moving_probabilities(tmp_path / f"predict-{flip}" / "predictions.mcap", bev_topic("prediction"))
+        assert from_eval.keys() == from_predict.keys() and from_eval
+        for key, layer in from_eval.items():
+            assert np.abs(layer.astype(int) - from_predict[key].astype(int)).max() <= 1, key
+        found[flip] = from_eval
+    assert any(
+        np.abs(layer.astype(int) - found[False][key].astype(int)).max() > 1 for key, layer in found[True].items()
     )
-    evaluate([checkpoint], chain.labels, chain.flow, tmp_path / "report", config)
-    predict(checkpoint, chain.labels, tmp_path / "predict", drives=drive, flip_average=True)
-    from_eval = _moving_probabilities(tmp_path / "report" / "predictions.mcap", bev_topic("depth-best"))
-    from_predict = _moving_probabilities(tmp_path / "predict" / "predictions.mcap", bev_topic("prediction"))
-    plain = _moving_probabilities(chain.out_dir / "report" / "predictions.mcap", bev_topic("depth-best"))
-    assert from_eval.keys() == from_predict.keys() and from_eval
-    for key, layer in from_eval.items():
-        assert np.abs(layer.astype(int) - from_predict[key].astype(int)).max() <= 1, key
-    assert any(np.abs(layer.astype(int) - plain[key].astype(int)).max() > 1 for key, layer in from_eval.items())

@@ -58,6 +58,14 @@ def train(
         str | None,
         typer.Option("--precision", help="auto (default: bf16 where the hardware has it), fp32 or bf16."),
     ] = None,
+    flip_average: Annotated[
+        str | None,
+        typer.Option(
+            "--flip-average",
+            help="auto (default: validate with and without averaging each frame with its mirror image, keep the "
+            "better for eval and predict) or off.",
+        ),
+    ] = None,
     pretrained: Annotated[
         Path | None, typer.Option("--pretrained", help="A torchvision resnet18 state-dict file (ImageNet weights).")
     ] = None,
@@ -86,6 +94,7 @@ def train(
         "depth_weight": depth_weight,
         "patience": patience,
         "precision": precision,
+        "flip_average": flip_average,
         "seed": seed,
         "val_drives": tuple(val_drives) if val_drives else None,
         "split_file": None if split_file is None else str(split_file),
