@@ -123,7 +123,8 @@ def train(
     if last is not None:
         result += (
             f"; validation moving IoU {_iou(last['val_moving_iou_at_threshold'])} at threshold "
-            f"{last['val_threshold']:g}{' flip-averaged' if last.get('val_flip_average') else ''} (last.pt), best {_iou(best['val_moving_iou_at_threshold'])} at epoch "
+            f"{last['val_threshold']:g}{' flip-averaged' if last.get('val_flip_average') else ''} (last.pt), "
+            f"best {_iou(best['val_moving_iou_at_threshold'])} at epoch "
             f"{best['epoch']} (best.pt); initialised {summary['initialisation']}"
         )
     out.print(result, highlight=False)

@@ -70,3 +70,8 @@ def mirrored_inputs(batch: dict[str, Tensor], motion: str) -> dict[str, Tensor]:
 def unmirror(prob: Tensor, P: Tensor, head: str) -> Tensor:
     """Probabilities of the mirror images, mirrored back: BEV column-wise about x = 0, image plane about cx."""
     return prob.flip(-1) if head == "bev" else mirror_image(prob, P)
+
+
+def flip_averaged(plain: Tensor, of_mirror: Tensor, P: Tensor, head: str) -> Tensor:
+    """The flip-averaged probabilities: the frames' own averaged with their mirror images', mirrored back."""
+    return (plain + unmirror(of_mirror, P.to(of_mirror.device), head)) / 2

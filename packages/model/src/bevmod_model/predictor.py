@@ -38,7 +38,7 @@ from bevmod_core.flowcache import FLOW_DTYPE
 from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
-from bevmod_model.mirror import check_mirrorable, mirrored_inputs, unmirror
+from bevmod_model.mirror import check_mirrorable, flip_averaged, mirrored_inputs
 from bevmod_model.runtime import choose_device, inference, memory_format
 from bevmod_model.runtimes import Calibration, Network, open_network, runtime_precision
 
@@ -122,8 +122,7 @@ class Predictor:
             return self._network(batch)
         mirrored = mirrored_inputs(batch, self.config.motion)
         both = self._network({key: torch.cat([batch[key], mirrored[key]]) for key in mirrored})  # one pass, 2B
-        plain, mirror = both.chunk(2)
-        return (plain + unmirror(mirror, batch["P"].to(mirror.device), self.config.head)) / 2
+        return flip_averaged(*both.chunk(2), batch["P"], self.config.head)
 
     def _network(self, batch: dict[str, Tensor]) -> Tensor:
         if self.runtime != "torch":  # the runtime brings its own precision and memory layout

@@ -17,7 +17,7 @@ from torch.utils.data import DataLoader
 
 from bevmod_core.progress import Progress
 from bevmod_model import BEVModNet, TrainingRecord, save_checkpoint
-from bevmod_model.mirror import mirrored_inputs, unmirror
+from bevmod_model.mirror import flip_averaged, mirrored_inputs
 from bevmod_train.config import TrainConfig
 from bevmod_train.distributed import Processes, sum_over_processes
 from bevmod_train.loss import DepthLoss, WeightedBCE, soft_dice_loss
@@ -114,11 +114,10 @@ def fit(p: Parts, start_epoch: int) -> str:
             f"val moving IoU {_text(moving_iou)} ({decision.text()}), static IoU {_text(static_iou)}, "
             f"{samples_per_s:.1f} samples/s"
         )
-        moving_iou_at_threshold = decision.moving_iou
         best = p.best["val_moving_iou_at_threshold"]
-        improved = moving_iou_at_threshold is not None and (best is None or moving_iou_at_threshold > best)
+        improved = decision.moving_iou is not None and (best is None or decision.moving_iou > best)
         if improved or p.best["epoch"] is None:  # the first epoch always makes best.pt, so a finished run has one
-            p.best = {"epoch": epoch + 1, "val_moving_iou_at_threshold": moving_iou_at_threshold,
+            p.best = {"epoch": epoch + 1, "val_moving_iou_at_threshold": decision.moving_iou,
                       "val_flip_average": decision.flip_average}  # fmt: skip
         if p.processes.is_main:
             save_epoch(p, epoch + 1, improved=p.best["epoch"] == epoch + 1)
@@ -219,9 +218,7 @@ def evaluate(p: Parts) -> tuple[IoUCounter, IoUCounter | None]:
             mirrored = to_device(mirrored_inputs(batch, motion), device, p.amp_dtype)
             with autocast(device, p.amp_dtype):
                 mirror_logits = p.net(mirrored["rgb"], mirrored.get("motion"), mirrored["P"])
-            prob = (
-                torch.sigmoid(logits.float()) + unmirror(torch.sigmoid(mirror_logits.float()), batch["P"], head)
-            ) / 2
+            prob = flip_averaged(torch.sigmoid(logits.float()), torch.sigmoid(mirror_logits.float()), batch["P"], head)
             flipped.update(torch.logit(prob, eps=1e-6), batch["target"])
     p.net.train()
     for one in (counter, flipped):
