@@ -35,11 +35,11 @@ from typing import Any
 import numpy as np
 
 from bevmod_core.geometry import invert
+from bevmod_core.workers import usable_cpus
 from bevmod_synth import SynthConfig, generate, parse_size
 from bevmod_synth.calibration import default_calibration
 from bevmod_synth.camera import Camera, Rays, render
 from bevmod_synth.flow import flow_ground_truth
-from bevmod_synth.pool import usable_cpus
 from bevmod_synth.scene import build_scene
 from bevmod_synth.velodyne import Velodyne
 

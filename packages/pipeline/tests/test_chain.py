@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -14,18 +15,42 @@ from bevmod_core.errors import InputError, StaleArtifactError
 from bevmod_core.foxglove import grid_layers
 from bevmod_core.labels import LabelsReader
 from bevmod_core.predictions import bev_topic
+from bevmod_core.workers import usable_cpus
 from bevmod_eval import EvalConfig, evaluate
 from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
 from bevmod_pipeline.chain import TEST_SEED_OFFSET
 
+# The two runs train side by side, one core each on 2 cores (in worker processes, whatever the machine has).
 TINY = ChainConfig(drives=3, val_drives=1, test_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4,
-                   workers=1, speed_iterations=1)  # fmt: skip
+                   workers=1, train_jobs=2, speed_iterations=1)  # fmt: skip
+
+
+class _Lines:
+    """A Progress that keeps its lines and its bars' names."""
+
+    def __init__(self) -> None:
+        self.lines: list[str] = []
+        self.bars: dict[str, str] = {}
+
+    def start(self, key: str, description: str, total: int | None) -> None:
+        self.bars[key] = description
+
+    def advance(self, key: str, steps: int = 1) -> None:
+        pass
+
+    def log(self, message: str) -> None:
+        self.lines.append(message)
 
 
 @pytest.fixture(scope="module")
-def chain(tmp_path_factory):
-    return run_chain(tmp_path_factory.mktemp("chain") / "out", TINY)
+def shown():
+    return _Lines()
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory, shown):
+    return run_chain(tmp_path_factory.mktemp("chain") / "out", TINY, shown)
 
 
 def test_every_artifact_is_there(chain):
@@ -49,9 +74,24 @@ def test_every_artifact_is_there(chain):
     assert "runs/front/" in index and "Foxglove" in index
 
 
+def test_the_runs_trained_side_by_side_each_named_in_its_lines_and_bars(chain, shown):
+    threads = max(1, usable_cpus() // 2)
+    assert f"training 2 runs, 2 side by side, each on {threads} of the {usable_cpus()} CPU cores" in shown.lines
+    for variant in ("depth", "front"):
+        assert any(line.startswith(f"{variant}: epoch 1/1: train loss") for line in shown.lines), variant
+        assert shown.bars[f"{variant}/epoch 1"] == f"{variant}: epoch 1/1"
+        log = (chain.runs[variant] / "log.txt").read_text()
+        assert "epoch 1/1: train loss" in log and f"{variant}: epoch" not in log  # the run's own log, as it wrote it
+        # its share of the cores for the whole run, whatever the other does: recorded with the run
+        assert f"on cpu ({threads} threads;" in log
+        assert load_checkpoint(chain.runs[variant] / "best.pt").record.train_config["threads"] == threads
+    assert [line.split(": ")[0] for line in chain.steps[3:5]] == ["train depth", "train front"]
+
+
 def test_a_rerun_continues_and_keeps_what_is_done(chain):
     before = {p: p.stat().st_mtime_ns for p in (chain.labels, chain.runs["depth"] / "best.pt")}
-    again = run_chain(chain.out_dir, TINY)
+    # with other settings of speed alone, which the folder does not hold against it
+    again = run_chain(chain.out_dir, dataclasses.replace(TINY, workers=2, train_jobs=1))
     assert again.steps[0].startswith("synth: kept") and again.steps[1].startswith("label: kept")
     assert "0 fields computed" in again.steps[2]
     assert {p: p.stat().st_mtime_ns for p in before} == before

@@ -13,20 +13,25 @@ import dataclasses
 import json
 import shutil
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 from bevmod_core.atomic import atomic_path
 from bevmod_core.errors import ConfigError, StaleArtifactError
 from bevmod_core.kitti import VEHICLE_CLASSES
+from bevmod_core.pool import Jobs, run_jobs
 from bevmod_core.progress import NullProgress, Progress
+from bevmod_core.workers import usable_cpus
 from bevmod_eval import EvalConfig, Report, evaluate
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import LabelConfig, label_kitti
+from bevmod_model.runtime import choose_device
 from bevmod_synth import GROUND_TRUTH, SynthConfig, generate
 from bevmod_synth.config import DATE
 from bevmod_synth.generate import drive_name
 from bevmod_train import VARIANTS, preset, train
+from bevmod_train.progress import show_status
 
 CHAIN_FILE = "chain.json"
 
@@ -59,6 +64,11 @@ class ChainConfig:
     flow_backend: str | None = None  # None: bevmod_flow's measured default
     device: str = "auto"
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
+    # Training runs side by side on a CPU, each on its share of the cores (0: one run per core, at most one per
+    # variant); on a GPU one at a time. Two runs on one core each train 1.4x the samples per minute of one run on
+    # two (README, "The demo by CPU"). A run's threads are fixed for its whole run: its result is the same however
+    # long the others take (torch's results change in their last bits with the number of threads).
+    train_jobs: int = 0
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
 
     def __post_init__(self) -> None:
@@ -69,6 +79,8 @@ class ChainConfig:
                 f"need 1 <= validation drives < drives and at least one test drive, got {self.val_drives} of "
                 f"{self.drives} and {self.test_drives}"
             )
+        if self.train_jobs < 0:
+            raise ConfigError(f"train_jobs must be >= 0 (0: one per CPU core), got {self.train_jobs}")
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown or not self.variants:
             raise ConfigError(f"unknown or no variants {unknown}", hint=f"variants: {', '.join(VARIANTS)}")
@@ -164,12 +176,17 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     if not split.is_file():
         with atomic_path(split) as tmp:
             tmp.write_text(json.dumps({"train": list(config.train), "val": list(config.validation)}, indent=1))
-    runs = {}
-    for variant in config.variants:
-        run_dir = out_dir / "runs" / variant
-        steps.append(_train_variant(labels, flow, split, run_dir, variant, config, progress))
-        runs[variant] = run_dir
-        progress.advance("chain")
+    runs = {variant: out_dir / "runs" / variant for variant in config.variants}
+    side_by_side, threads = _train_jobs(config)
+    if side_by_side > 1:
+        progress.log(f"training {len(runs)} runs, {side_by_side} side by side, each on {threads} of the "
+                     f"{usable_cpus()} CPU cores")  # fmt: skip
+    trained = Jobs(lambda number: runs[config.variants[number]], doing="training", noun="run",
+                   hint="the machine may be out of memory: run the same command again, each run resumes after its "
+                   "last finished epoch")  # fmt: skip
+    job = partial(_train_job, labels, flow, split, out_dir, config, threads)
+    steps += run_jobs(job, list(range(len(runs))), side_by_side, progress, trained)
+    progress.advance("chain", len(runs))
 
     # Scored on the test drives only: another seed, never trained or chosen on.
     eval_config = EvalConfig(drives=config.test, device=config.device, speed_iterations=config.speed_iterations)
@@ -181,15 +198,20 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     return ChainResult(out_dir, labels, flow, runs, report, steps)
 
 
+# How fast, not what: a folder is continued whatever these were when it was started.
+SPEED_ONLY = ("workers", "train_jobs")
+
+
 def _claim(out_dir: Path, config: ChainConfig) -> None:
     """Record the chain's configuration in the folder; refuse to continue a folder made with another."""
     path = out_dir / CHAIN_FILE
     if path.is_file():
         found = json.loads(path.read_text())
-        if found != json.loads(json.dumps(config.to_dict())):
-            changed = sorted(
-                k for k in found.keys() | config.to_dict().keys() if found.get(k) != config.to_dict().get(k)
-            )
+        wanted = json.loads(json.dumps(config.to_dict()))
+        changed = sorted(
+            k for k in found.keys() | wanted.keys() if k not in SPEED_ONLY and found.get(k) != wanted.get(k)
+        )
+        if changed:
             raise StaleArtifactError(
                 f"this folder holds a chain made with another configuration (changed: {', '.join(changed)})",
                 out_dir,
@@ -203,11 +225,55 @@ def _claim(out_dir: Path, config: ChainConfig) -> None:
         tmp.write_text(json.dumps(config.to_dict(), indent=2))
 
 
+def _train_jobs(config: ChainConfig) -> tuple[int, int]:
+    """(training runs side by side, each one's CPU threads; 0: the trainer's default): one at a time on a GPU; on a
+    CPU ``config.train_jobs`` or one per core, the cores shared evenly between them."""
+    if choose_device(config.device).type != "cpu":
+        return 1, 0
+    jobs = min(config.train_jobs or usable_cpus(), len(config.variants))
+    return jobs, max(1, usable_cpus() // jobs)
+
+
+def _train_job(labels: Path, flow: Path, split: Path, out_dir: Path, config: ChainConfig, threads: int, number: int,
+               progress: Progress) -> str:  # fmt: skip
+    """Train ``config.variants[number]`` into its run folder (a `bevmod_core.pool` job); its summary line."""
+    variant = config.variants[number]
+    run_dir, shown = out_dir / "runs" / variant, _RunProgress(progress, variant)
+    return _train_variant(labels, flow, split, run_dir, variant, config, threads, shown)
+
+
+@dataclass(frozen=True)
+class _RunProgress:
+    """A training run's progress beside the others': its bars and lines named after its variant."""
+
+    progress: Progress
+    variant: str
+
+    def start(self, key: str, description: str, total: int | None) -> None:
+        self.progress.start(f"{self.variant}/{key}", f"{self.variant}: {description}", total)
+
+    def advance(self, key: str, steps: int = 1) -> None:
+        self.progress.advance(f"{self.variant}/{key}", steps)
+
+    def status(self, key: str, text: str) -> None:
+        show_status(self.progress, f"{self.variant}/{key}", text)
+
+    def log(self, message: str) -> None:
+        self.progress.log(f"{self.variant}: {message}")
+
+
 def _train_variant(
-    labels: Path, flow: Path, split: Path, run_dir: Path, variant: str, config: ChainConfig, progress: Progress
+    labels: Path,
+    flow: Path,
+    split: Path,
+    run_dir: Path,
+    variant: str,
+    config: ChainConfig,
+    threads: int,
+    progress: Progress,
 ) -> str:
     overrides: dict[str, Any] = {"split_file": str(split), "seed": config.seed, "device": config.device,
-                                 "workers": config.workers}  # fmt: skip
+                                 "workers": config.workers, "threads": threads}  # fmt: skip
     for name in ("epochs", "batch_size", "patience"):
         if getattr(config, name) is not None:
             overrides[name] = getattr(config, name)

@@ -31,14 +31,15 @@ from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.geometry import invert
 from bevmod_core.kitti.calib import Calibration
 from bevmod_core.kitti.oxts import format_timestamp_ns
+from bevmod_core.pool import Jobs, run_jobs
 from bevmod_core.progress import NullProgress, Progress
 from bevmod_core.provenance import make_provenance, versions
+from bevmod_core.workers import usable_cpus
 from bevmod_synth.calibration import write_calibration
 from bevmod_synth.camera import Camera, Rays, render, sensor_noise
 from bevmod_synth.config import DATE, SynthConfig
 from bevmod_synth.ego import T_world_imu, format_packet
 from bevmod_synth.flow import flow_ground_truth, write_flo, write_valid
-from bevmod_synth.pool import run_jobs, usable_cpus
 from bevmod_synth.scene import DriveScene, build_scene
 from bevmod_synth.tracklets import Annotation, T_velo_map, Visibility, annotate, write_tracklets
 from bevmod_synth.velodyne import Velodyne
@@ -141,7 +142,7 @@ def generate(
         workers = min(workers or usable_cpus(), max(len(todo), 1))
         job = partial(_write_drive, date_dir, calib, config)
         try:
-            written = run_jobs(job, todo, workers, progress, lambda number: date_dir / drive_name(number))
+            written = run_jobs(job, todo, workers, progress, Jobs(lambda number: date_dir / drive_name(number)))
         except BaseException:  # the workers have stopped; a drive is redone whole, so a partial one only takes space
             _remove_partials(date_dir)
             raise

@@ -1,9 +1,10 @@
-"""Drives written side by side in worker processes, with their progress, and one clear line when a worker dies.
+"""Jobs run side by side in worker processes, with their progress, and one clear line when a worker dies.
 
+Synthesis writes its drives with it, the chain trains its runs with it.
 spawn, not fork: the parent may hold threads (progress bars, OpenCV) that fork
 would copy mid-state. An executor, not a ``multiprocessing.Pool``: a worker
 that the OS kills breaks the executor at once, where a Pool would replace it
-and wait for its drive for ever. Workers ignore Ctrl-C (the parent ends them)
+and wait for its job for ever. Workers ignore Ctrl-C (the parent ends them)
 and leave when the parent dies (kill -9). They send their progress through a
 queue and the parent draws it, so the bars are the same as in one process.
 """
@@ -17,6 +18,7 @@ import signal
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -25,17 +27,27 @@ import cv2
 from bevmod_core.errors import BevmodError
 from bevmod_core.progress import Progress
 from bevmod_core.workers import become_worker, describe_exit
-from bevmod_core.workers import usable_cpus as usable_cpus  # generate.py and benchmarks/bench_synth.py import it here
 
 T = TypeVar("T")
 Job = Callable[[int, Progress], T]  # job(item, progress); picklable: a module-level function or a partial of one
 
 
-def run_jobs(job: Job[T], items: list[int], workers: int, progress: Progress, where: Callable[[int], Path]) -> list[T]:
+@dataclass(frozen=True)
+class Jobs:
+    """What the jobs are, for the line that says a worker died: ``where(item)`` is the folder an item writes."""
+
+    where: Callable[[int], Path]
+    doing: str = "writing"  # "a worker process died while writing this drive"
+    noun: str = "drive"
+    # A killed worker is most often the out-of-memory killer's doing: what to do about it, what survives.
+    hint: str = "the machine may be out of memory: run again with fewer --workers; the finished drives are kept"
+
+
+def run_jobs(job: Job[T], items: list[int], workers: int, progress: Progress, jobs: Jobs) -> list[T]:
     """``job(item, progress)`` for every item, in ``workers`` processes (in this one for 1); results in item order.
 
-    A worker that dies (killed by the OS, out of memory) is a `BevmodError` naming ``where(item)`` of its item;
-    a job's own error is raised as it is. Either way the other workers are stopped first.
+    A worker that dies (killed by the OS, out of memory) is a `BevmodError` naming ``jobs.where(item)`` of its
+    item; a job's own error is raised as it is. Either way the other workers are stopped first.
     """
     if workers <= 1 or len(items) <= 1:
         return [job(item, progress) for item in items]
@@ -57,8 +69,8 @@ def run_jobs(job: Job[T], items: list[int], workers: int, progress: Progress, wh
     except BrokenProcessPool:
         executor.shutdown(wait=True)  # the broken executor has ended and joined every worker: exit codes are known
         _drain(messages, progress, running)
-        raise _died(processes, running, where) from None
-    except BaseException:  # a job failed, or Ctrl-C: do not wait for the other drives
+        raise _died(processes, running, jobs) from None
+    except BaseException:  # a job failed, or Ctrl-C: do not wait for the other jobs
         for process in list(processes.values()):
             process.terminate()
         raise
@@ -69,16 +81,17 @@ def run_jobs(job: Job[T], items: list[int], workers: int, progress: Progress, wh
     return [results[item] for item in items]
 
 
-def _died(processes: dict[int, Any], running: dict[int, int], where: Callable[[int], Path]) -> BevmodError:
+def _died(processes: dict[int, Any], running: dict[int, int], jobs: Jobs) -> BevmodError:
     """The error for a broken pool: the worker that died on its own, not those the executor ended (SIGTERM)."""
-    hint = "the machine may be out of memory: run again with fewer --workers; the finished drives are kept"
     dead = {pid: p.exitcode for pid, p in processes.items() if p.exitcode not in (None, 0, -signal.SIGTERM)}
-    named = [(where(running[pid]), code) for pid, code in dead.items() if pid in running]
+    named = [(jobs.where(running[pid]), code) for pid, code in dead.items() if pid in running]
     if named:
         path, code = named[0]
-        return BevmodError(f"a worker process died ({describe_exit(code)}) while writing this drive", path, hint=hint)
-    in_flight = ", ".join(where(item).name for item in sorted(running.values())) or "none had started"
-    return BevmodError(f"a worker process died while writing drives ({in_flight})", hint=hint)
+        return BevmodError(
+            f"a worker process died ({describe_exit(code)}) while {jobs.doing} this {jobs.noun}", path, hint=jobs.hint
+        )
+    in_flight = ", ".join(jobs.where(item).name for item in sorted(running.values())) or "none had started"
+    return BevmodError(f"a worker process died while {jobs.doing} {jobs.noun}s ({in_flight})", hint=jobs.hint)
 
 
 def _drain(messages: Any, progress: Progress, running: dict[int, int]) -> None:
@@ -96,6 +109,9 @@ def _drain(messages: Any, progress: Progress, running: dict[int, int]) -> None:
             progress.start(*args)
         elif kind == "advance":
             progress.advance(*args)
+        elif kind == "status":
+            if (status := getattr(progress, "status", None)) is not None:  # a Progress that shows a status
+                status(*args)
         else:
             progress.log(*args)
 
@@ -111,6 +127,9 @@ class _QueueProgress:
 
     def advance(self, key: str, steps: int = 1) -> None:
         self._messages.put(("advance", key, steps))
+
+    def status(self, key: str, text: str) -> None:
+        self._messages.put(("status", key, text))
 
     def log(self, message: str) -> None:
         self._messages.put(("log", message))
