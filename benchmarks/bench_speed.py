@@ -197,53 +197,61 @@ def network_section(
 # ---------------------------------------------------------------------------- 2. the tiny training step
 
 
-def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
+def tiny_training_step(variant: str, amp: torch.dtype | None) -> tuple[Callable[[], None], int]:
+    """One optimiser step of the tiny preset's ``variant`` on a fixed random batch, as `bevmod_train.loop.fit`
+    does it (forward, loss, backward, Ranger step), in fp32 or under ``amp`` autocast with channels-last; and the
+    batch size. Also what benchmarks/bench_side_by_side.py times."""
     from bevmod_model.views import DepthNet
     from bevmod_train import preset
     from bevmod_train.loop import autocast, to_device
     from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
     from bevmod_train.optim import build_optimizer
 
+    config = preset("tiny", variant)
+    width, height = config.model.input_size
+    rows, cols = config.model.grid.shape
+    gen = torch.Generator().manual_seed(0)
+    depth = torch.rand(config.batch_size, height, width, generator=gen) * 40
+    batch = {
+        "rgb": torch.randn(config.batch_size, 3, height, width, generator=gen),
+        "motion": torch.randn(config.batch_size, config.model.motion_channels, height, width, generator=gen),
+        "P": torch.from_numpy(scale_projection(KITTI_P, KITTI_SIZE, (width, height))).float().expand(
+            config.batch_size, 3, 4).contiguous(),
+        "target": (torch.rand(config.batch_size, 2, rows, cols, generator=gen) < 0.05).float(),
+        "depth": torch.where(torch.rand(depth.shape, generator=gen) < 0.05, depth, torch.zeros_like(depth)),
+    }  # fmt: skip
+    if config.model.head == "front":  # an image-plane target at the input size
+        batch["target"] = (torch.rand(config.batch_size, 2, height, width, generator=gen) < 0.05).float()
+    torch.manual_seed(0)
+    net = build_model(config.model).train()
+    if amp is not None:
+        net.to(memory_format=torch.channels_last)
+    optimizer = build_optimizer(list(net.parameters()), config)
+    criterion = WeightedBCE(ChannelWeights.from_frequencies(OUTPUT_CHANNELS, (0.02, 0.05)))
+    depth_loss = DepthLoss(net.view_transform.depths, DepthNet.STRIDE) if config.depth_weight else None
+
+    def step() -> None:
+        moved = to_device(batch, CPU, amp)
+        with autocast(CPU, amp):
+            logits, depth_logits = net(moved["rgb"], moved["motion"], moved["P"], with_depth=True)
+            loss = criterion(logits, moved["target"])
+            if depth_loss is not None:
+                loss = loss + config.depth_weight * depth_loss(depth_logits, moved["depth"])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    return step, config.batch_size
+
+
+def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
     for variant in variants:
-        config = preset("tiny", variant)
-        width, height = config.model.input_size
-        rows, cols = config.model.grid.shape
-        gen = torch.Generator().manual_seed(0)
-        depth = torch.rand(config.batch_size, height, width, generator=gen) * 40
-        batch = {
-            "rgb": torch.randn(config.batch_size, 3, height, width, generator=gen),
-            "motion": torch.randn(config.batch_size, 2, height, width, generator=gen),
-            "P": torch.from_numpy(scale_projection(KITTI_P, KITTI_SIZE, (width, height))).float().expand(
-                config.batch_size, 3, 4).contiguous(),
-            "target": (torch.rand(config.batch_size, 2, rows, cols, generator=gen) < 0.05).float(),
-            "depth": torch.where(torch.rand(depth.shape, generator=gen) < 0.05, depth, torch.zeros_like(depth)),
-        }  # fmt: skip
-        runs = {}
-        for precision, amp in (("fp32", None), ("bf16 + channels_last", torch.bfloat16)):
-            torch.manual_seed(0)
-            net = build_model(config.model).train()
-            if amp is not None:
-                net.to(memory_format=torch.channels_last)
-            optimizer = build_optimizer(list(net.parameters()), config)
-            criterion = WeightedBCE(ChannelWeights.from_frequencies(OUTPUT_CHANNELS, (0.02, 0.05)))
-            depth_loss = DepthLoss(net.view_transform.depths, DepthNet.STRIDE) if config.depth_weight else None
-
-            def step(net=net, optimizer=optimizer, criterion=criterion, depth_loss=depth_loss, amp=amp, batch=batch,
-                     weight=config.depth_weight) -> None:  # fmt: skip
-                moved = to_device(batch, torch.device("cpu"), amp)
-                with autocast(torch.device("cpu"), amp):
-                    logits, depth_logits = net(moved["rgb"], moved["motion"], moved["P"], with_depth=True)
-                    loss = criterion(logits, moved["target"])
-                    if depth_loss is not None:
-                        loss = loss + weight * depth_loss(depth_logits, moved["depth"])
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                optimizer.step()
-
-            runs[precision] = step
+        runs = {precision: tiny_training_step(variant, amp)
+                for precision, amp in (("fp32", None), ("bf16 + channels_last", torch.bfloat16))}  # fmt: skip
+        batch_size = runs["fp32"][1]
         seconds: dict[str, list[float]] = {}
         for _ in range(rounds):
-            for precision, step in runs.items():
+            for precision, (step, _) in runs.items():
                 step()  # warm-up
                 started = time.perf_counter()
                 for _ in range(steps):
@@ -251,8 +259,8 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
                 seconds.setdefault(precision, []).append((time.perf_counter() - started) / steps)
         base = statistics.median(seconds["fp32"])
         for precision, times in seconds.items():
-            rate = config.batch_size / statistics.median(times)
-            row(f"tiny training step, {variant}", precision, str(config.batch_size),
+            rate = batch_size / statistics.median(times)
+            row(f"tiny training step, {variant}", precision, str(batch_size),
                 f"{1000 * statistics.median(times):.0f} ms", f"{rate:.1f} samples/s",
                 f"{base / statistics.median(times):.2f}x", "")  # fmt: skip
 

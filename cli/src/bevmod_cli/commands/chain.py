@@ -15,15 +15,22 @@ from bevmod_model.runtime import choose_device, resolve_precision
 from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
 from bevmod_synth import parse_size
 
+TRAIN_JOBS = typer.Option(
+    "--train-jobs",
+    help="Training runs side by side on a CPU, the cores shared (0: one per core); more samples per minute, but "
+    "other weights than one run at a time.",
+)
+
 
 def demo(
     out_dir: Annotated[
         Path, typer.Argument(help="Folder for every artifact (new, or a demo folder to continue).")
     ] = Path("demo"),
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    train_jobs: Annotated[int, TRAIN_JOBS] = DEMO.train_jobs,
 ) -> None:
     """Synthetic drives -> labels -> flow -> train (end-to-end BEV and front view + IPM) -> eval; print the comparison."""
-    _run(out_dir, dataclasses.replace(DEMO, device=device), "demo")
+    _run(out_dir, dataclasses.replace(DEMO, device=device, train_jobs=train_jobs), "demo")
 
 
 def reproduce(
@@ -53,6 +60,7 @@ def reproduce(
         ),
     ] = None,
     device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    train_jobs: Annotated[int, TRAIN_JOBS] = REPRODUCTION.train_jobs,
 ) -> None:
     """The paper's comparisons (Table 2, Table 3) on a synthetic benchmark with held-out drives.
 
@@ -72,6 +80,7 @@ def reproduce(
         preset=preset,
         epochs=epochs if epochs is not None else (REPRODUCTION.epochs if preset == "tiny" else None),
         device=device,
+        train_jobs=train_jobs,
     )
     _run(out_dir, config, "reproduce")
 

@@ -64,11 +64,12 @@ class ChainConfig:
     flow_backend: str | None = None  # None: bevmod_flow's measured default
     device: str = "auto"
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
-    # Training runs side by side on a CPU, each on its share of the cores (0: one run per core, at most one per
-    # variant); on a GPU one at a time. Two runs on one core each train 1.4x the samples per minute of one run on
-    # two (README, "The demo by CPU"). A run's threads are fixed for its whole run: its result is the same however
-    # long the others take (torch's results change in their last bits with the number of threads).
-    train_jobs: int = 0
+    # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
+    # one per variant); on a GPU one at a time. Two runs on one core each train about 1.4x the samples per minute of
+    # one run on two (benchmarks/bench_side_by_side.py), but the runs are another draw: torch's results change in
+    # their last bits with the number of threads, and the weights with them. 1 keeps each run on every core, the
+    # runs the README's tables report; the demo's two runs of unequal length gain a minute side by side.
+    train_jobs: int = 1
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
 
     def __post_init__(self) -> None:
@@ -198,7 +199,8 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     return ChainResult(out_dir, labels, flow, runs, report, steps)
 
 
-# How fast, not what: a folder is continued whatever these were when it was started.
+# Settings of speed: a folder is continued whatever they were when it was started (a run resumed on other threads
+# may end otherwise in its last bits, as `bevmod train --resume` allows).
 SPEED_ONLY = ("workers", "train_jobs")
 
 
@@ -231,7 +233,7 @@ def _train_jobs(config: ChainConfig) -> tuple[int, int]:
     if choose_device(config.device).type != "cpu":
         return 1, 0
     jobs = min(config.train_jobs or usable_cpus(), len(config.variants))
-    return jobs, max(1, usable_cpus() // jobs)
+    return jobs, 0 if jobs == 1 else max(1, usable_cpus() // jobs)
 
 
 def _train_job(labels: Path, flow: Path, split: Path, out_dir: Path, config: ChainConfig, threads: int, number: int,
