@@ -53,3 +53,10 @@ def test_demo_refuses_a_folder_that_is_not_its_own(tmp_path):
     assert result.returncode == 1
     assert "not a bevmod chain folder" in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert (tmp_path / "thesis.tex").read_text() == "mine" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_reproduce_refuses_a_negative_number_of_training_jobs_before_it_writes(tmp_path):
+    result = bevmod("reproduce", str(tmp_path / "study"), "--train-jobs", "-1")
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == ["error: train_jobs must be >= 0 (0: one per CPU core), got -1"]
+    assert not (tmp_path / "study").exists()

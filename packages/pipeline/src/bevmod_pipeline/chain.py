@@ -236,14 +236,6 @@ def _train_jobs(config: ChainConfig) -> tuple[int, int]:
     return jobs, 0 if jobs == 1 else max(1, usable_cpus() // jobs)
 
 
-def _train_job(labels: Path, flow: Path, split: Path, out_dir: Path, config: ChainConfig, threads: int, number: int,
-               progress: Progress) -> str:  # fmt: skip
-    """Train ``config.variants[number]`` into its run folder (a `bevmod_core.pool` job); its summary line."""
-    variant = config.variants[number]
-    run_dir, shown = out_dir / "runs" / variant, _RunProgress(progress, variant)
-    return _train_variant(labels, flow, split, run_dir, variant, config, threads, shown)
-
-
 @dataclass(frozen=True)
 class _RunProgress:
     """A training run's progress beside the others': its bars and lines named after its variant."""
@@ -264,16 +256,11 @@ class _RunProgress:
         self.progress.log(f"{self.variant}: {message}")
 
 
-def _train_variant(
-    labels: Path,
-    flow: Path,
-    split: Path,
-    run_dir: Path,
-    variant: str,
-    config: ChainConfig,
-    threads: int,
-    progress: Progress,
-) -> str:
+def _train_job(labels: Path, flow: Path, split: Path, out_dir: Path, config: ChainConfig, threads: int, number: int,
+               progress: Progress) -> str:  # fmt: skip
+    """Train (or continue) ``config.variants[number]`` in its run folder, a `bevmod_core.pool` job; its step line."""
+    variant = config.variants[number]
+    run_dir = out_dir / "runs" / variant
     overrides: dict[str, Any] = {"split_file": str(split), "seed": config.seed, "device": config.device,
                                  "workers": config.workers, "threads": threads}  # fmt: skip
     for name in ("epochs", "batch_size", "patience"):
@@ -283,7 +270,7 @@ def _train_variant(
     resume = (run_dir / "state.pt").is_file()
     if run_dir.exists() and not resume:
         shutil.rmtree(run_dir)  # stopped before its first epoch ended: nothing to keep
-    summary = train(labels, flow, run_dir, train_config, progress, resume=resume)
+    summary = train(labels, flow, run_dir, train_config, _RunProgress(progress, variant), resume=resume)
     best = summary["best"] or {}
     iou = best.get("val_moving_iou_at_threshold")
     return (f"train {variant}: {summary['status']}, {summary['epochs_done']} epochs"

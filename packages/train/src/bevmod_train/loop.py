@@ -23,7 +23,7 @@ from bevmod_train.distributed import Processes, sum_over_processes
 from bevmod_train.loss import DepthLoss, WeightedBCE, soft_dice_loss
 from bevmod_train.metrics import IoUCounter
 from bevmod_train.progress import show_status
-from bevmod_train.records import write_metrics
+from bevmod_train.records import drives_in_words, write_metrics
 from bevmod_train.sampler import EpochSampler
 from bevmod_train.state import random_states, save_state
 
@@ -236,8 +236,8 @@ def save_epoch(p: Parts, epochs_done: int, improved: bool) -> None:
         metrics=metrics,
         best=p.best,
         threshold=metrics["val_threshold"],
-        threshold_chosen_on=f"the validation drives ({', '.join(p.record.val_drives)}): the highest moving IoU "
-        "over thresholds 0.01 .. 0.99 at this epoch"
+        threshold_chosen_on=f"the validation {drives_in_words(p.record.val_drives, 'the checkpoint record')}: the "
+        "highest moving IoU over thresholds 0.01 .. 0.99 at this epoch"
         + (", with flip averaging and without, the better kept" if metrics.get("val_other_threshold") else ""),
         flip_average=metrics.get("val_flip_average", False),
         threshold_other_flip=metrics.get("val_other_threshold"),

@@ -14,6 +14,15 @@ from typing import Any
 
 from bevmod_core.atomic import atomic_path, output_errors
 
+
+def drives_in_words(names: list[str] | tuple[str, ...], listed_in: str) -> str:
+    """Drives for a line a person reads: by name when few; when many, how many and the first and last, and which
+    file ``listed_in`` names them all."""
+    if len(names) <= 8:
+        return f"drives {', '.join(names)}"
+    return f"{len(names)} drives, {names[0]} .. {names[-1]} ({listed_in} names them)"
+
+
 METRIC_COLUMNS = (
     "epoch",
     "train_loss",

@@ -53,7 +53,7 @@ from bevmod_train.folder import ATTEMPT_FILES, RUN_FORMAT, epoch_of, lock, prior
 from bevmod_train.loop import Parts, fit
 from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
-from bevmod_train.records import RunLog, write_curves, write_metrics
+from bevmod_train.records import RunLog, drives_in_words, write_curves, write_metrics
 from bevmod_train.sampler import EpochSampler
 from bevmod_train.state import load_state, restore_random_states
 
@@ -317,10 +317,7 @@ def _initialisation(config: TrainConfig) -> str:
 
 
 def _drives(names: list[str]) -> str:
-    """A split's drives for the log: by name when few; the first and last when many (run.json names them all)."""
-    if len(names) <= 8:
-        return f"drives {', '.join(names)}"
-    return f"{len(names)} drives, {names[0]} .. {names[-1]} (run.json names them)"
+    return drives_in_words(names, "run.json")
 
 
 def _log_setup(
