@@ -87,7 +87,8 @@ class DriveResult:
         counts = ClassCounts()
         for c, m, n in data["counts"]:
             counts.counts[(c, bool(m))] = n
-        values = dict(data, counts=counts, overrides_applied={int(k): n for k, n in data["overrides_applied"]})
+        values: dict[str, Any] = {**data, "counts": counts,
+                                  "overrides_applied": {int(k): n for k, n in data["overrides_applied"]}}  # fmt: skip
         return cls(**values)
 
 

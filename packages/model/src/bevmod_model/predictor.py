@@ -122,7 +122,8 @@ class Predictor:
             return self._network(batch)
         mirrored = mirrored_inputs(batch, self.config.motion)
         both = self._network({key: torch.cat([batch[key], mirrored[key]]) for key in mirrored})  # one pass, 2B
-        return flip_averaged(*both.chunk(2), batch["P"], self.config.head)
+        plain, of_mirror = both.chunk(2)
+        return flip_averaged(plain, of_mirror, batch["P"], self.config.head)
 
     def _network(self, batch: dict[str, Tensor]) -> Tensor:
         if self.runtime != "torch":  # the runtime brings its own precision and memory layout
