@@ -19,7 +19,7 @@ from bevmod_core.workers import usable_cpus
 from bevmod_eval import EvalConfig, evaluate
 from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
-from bevmod_pipeline.chain import TEST_SEED_OFFSET
+from bevmod_pipeline.chain import TEST_SEED_OFFSET, _train_plan
 
 # The two runs train side by side (in worker processes, whatever the machine has), each on its share of the cores.
 TINY = ChainConfig(drives=3, val_drives=1, test_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4,
@@ -76,7 +76,7 @@ def test_every_artifact_is_there(chain):
 
 def test_the_runs_trained_side_by_side_each_named_in_its_lines_and_bars(chain, shown):
     threads = max(1, usable_cpus() // 2)
-    assert f"training 2 runs, 2 side by side, each on {threads} of the {usable_cpus()} CPU cores" in shown.lines
+    assert f"training depth, front side by side, each on {threads} of the {usable_cpus()} CPU cores" in shown.lines
     for variant in ("depth", "front"):
         assert any(line.startswith(f"{variant}: epoch 1/1: train loss") for line in shown.lines), variant
         assert shown.bars[f"{variant}/epoch 1"] == f"{variant}: epoch 1/1"
@@ -86,6 +86,22 @@ def test_the_runs_trained_side_by_side_each_named_in_its_lines_and_bars(chain, s
         assert f"on cpu ({threads} threads;" in log
         assert load_checkpoint(chain.runs[variant] / "best.pt").record.train_config["threads"] == threads
     assert [line.split(": ")[0] for line in chain.steps[3:5]] == ["train depth", "train front"]
+
+
+@pytest.mark.parametrize(
+    ("variants", "train_jobs", "cpus", "plan"),
+    [
+        (("depth", "lift", "flow", "rgb_prev", "front"), 2, 2, [([0, 1, 2, 3], 2, 1), ([4], 1, 2)]),  # reproduction
+        (("depth", "front"), 0, 2, [([0, 1], 2, 1)]),  # one per core
+        (("depth", "front"), 0, 8, [([0, 1], 2, 4)]),  # at most one per run
+        (("depth", "lift", "flow"), 2, 5, [([0, 1], 2, 2), ([2], 1, 5)]),
+        (("depth", "lift", "flow"), 3, 2, [([0, 1, 2], 3, 1)]),  # more runs than cores: a thread each
+        (("depth", "front"), 1, 2, [([0, 1], 1, 0)]),  # one at a time, on the trainer's default threads
+    ],
+)
+def test_the_plan_fixes_each_runs_threads_and_trains_the_runs_left_over_on_more(variants, train_jobs, cpus, plan):
+    config = dataclasses.replace(TINY, variants=variants, train_jobs=train_jobs, device="cpu")
+    assert _train_plan(config, cpus) == plan
 
 
 def test_a_rerun_continues_and_keeps_what_is_done(chain):

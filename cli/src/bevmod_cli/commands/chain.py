@@ -17,8 +17,8 @@ from bevmod_synth import parse_size
 
 TRAIN_JOBS = typer.Option(
     "--train-jobs",
-    help="Training runs side by side on a CPU, the cores shared (0: one per core); more samples per minute, but "
-    "other weights than one run at a time.",
+    help="Training runs side by side on a CPU, the cores shared (0: one per core; runs left over train after them "
+    "on more cores each); more samples per minute, but other weights than one run at a time.",
 )
 
 

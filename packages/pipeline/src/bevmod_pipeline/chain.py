@@ -65,7 +65,7 @@ class ChainConfig:
     device: str = "auto"
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
     # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
-    # one per variant); on a GPU one at a time. Two runs on one core each train about 1.4x the samples per minute of
+    # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time. Two runs on one core each train about 1.4x the samples per minute of
     # one run on two (benchmarks/bench_side_by_side.py), but the runs are another draw: torch's results change in
     # their last bits with the number of threads, and the weights with them. 1 keeps each run on every core, the
     # runs the README's tables report; the demo's two runs of unequal length gain a minute side by side.
@@ -178,15 +178,16 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
         with atomic_path(split) as tmp:
             tmp.write_text(json.dumps({"train": list(config.train), "val": list(config.validation)}, indent=1))
     runs = {variant: out_dir / "runs" / variant for variant in config.variants}
-    side_by_side, threads = _train_jobs(config)
-    if side_by_side > 1:
-        progress.log(f"training {len(runs)} runs, {side_by_side} side by side, each on {threads} of the "
-                     f"{usable_cpus()} CPU cores")  # fmt: skip
     trained = Jobs(lambda number: runs[config.variants[number]], doing="training", noun="run",
                    hint="the machine may be out of memory: run the same command again, each run resumes after its "
                    "last finished epoch")  # fmt: skip
-    job = partial(_train_job, labels, flow, split, out_dir, config, threads)
-    steps += run_jobs(job, list(range(len(runs))), side_by_side, progress, trained)
+    for numbers, side_by_side, threads in _train_plan(config, usable_cpus()):
+        if threads:  # a plan of runs side by side: say which share of the cores each run has
+            names = ", ".join(config.variants[n] for n in numbers)
+            together = " side by side, each" if side_by_side > 1 else ""
+            progress.log(f"training {names}{together} on {threads} of the {usable_cpus()} CPU cores")
+        job = partial(_train_job, labels, flow, split, out_dir, config, threads)
+        steps += run_jobs(job, numbers, side_by_side, progress, trained)
     progress.advance("chain", len(runs))
 
     # Scored on the test drives only: another seed, never trained or chosen on.
@@ -227,13 +228,23 @@ def _claim(out_dir: Path, config: ChainConfig) -> None:
         tmp.write_text(json.dumps(config.to_dict(), indent=2))
 
 
-def _train_jobs(config: ChainConfig) -> tuple[int, int]:
-    """(training runs side by side, each one's CPU threads; 0: the trainer's default): one at a time on a GPU; on a
-    CPU ``config.train_jobs`` or one per core, the cores shared evenly between them."""
+def _train_plan(config: ChainConfig, cpus: int) -> list[tuple[list[int], int, int]]:
+    """The training runs as groups of (run numbers, runs side by side, each one's CPU threads; 0: the trainer's default).
+
+    One at a time on a GPU or with ``train_jobs`` 1. Otherwise ``train_jobs`` (0: one per core) side by side, the
+    cores shared evenly; the runs left over when they do not divide evenly train after those, on the cores shared
+    among fewer (the reproduction's fifth run alone on every core rather than on one beside an idle one). A run's
+    threads follow from this plan alone, never from which run ends first: another thread count is another draw.
+    """
+    numbers = list(range(len(config.variants)))
     if choose_device(config.device).type != "cpu":
-        return 1, 0
-    jobs = min(config.train_jobs or usable_cpus(), len(config.variants))
-    return jobs, 0 if jobs == 1 else max(1, usable_cpus() // jobs)
+        return [(numbers, 1, 0)]
+    jobs = min(config.train_jobs or cpus, len(numbers))
+    if jobs == 1:
+        return [(numbers, 1, 0)]
+    full = len(numbers) - len(numbers) % jobs
+    groups = [numbers[:full], numbers[full:]]
+    return [(group, min(jobs, len(group)), max(1, cpus // min(jobs, len(group)))) for group in groups if group]
 
 
 @dataclass(frozen=True)
