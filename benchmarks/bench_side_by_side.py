@@ -13,6 +13,8 @@ batch of random inputs, forward, loss, backward, Ranger step, fp32 or bf16 as
 together at a barrier). The figure is samples per second over all processes;
 (a) and (b) are taken in turns, medians over the rounds. Small convolutions
 keep two threads far from twice one thread's speed, which is what (b) gains.
+(c) is one run on one thread with the other cores idle: what a run left over
+would train at if it kept one core (the chain gives it every core, (a)).
 """
 
 from __future__ import annotations
@@ -68,16 +70,18 @@ def main() -> None:
     cpus = usable_cpus()
     print(machine())
     print(f"precision: {'bf16 + channels_last' if cpu_has_bf16() else 'fp32'} (what --precision auto takes here)")
-    print("| variant | one run, all cores | one run per core, one thread each | ratio |")
-    print("|---|---|---|---|")
+    print("| variant | (a) one run, all cores | (b) one run per core, one thread each | b / a | (c) one run, one "
+          "thread, the other cores idle | a / c |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
     for variant in args.variants:
-        one, side_by_side = [], []
+        one, side_by_side, alone = [], [], []
         for _ in range(args.rounds):
             one.append(samples_per_s(variant, 1, cpus, args.steps))
             side_by_side.append(samples_per_s(variant, cpus, 1, args.steps))
-        a, b = statistics.median(one), statistics.median(side_by_side)
+            alone.append(samples_per_s(variant, 1, 1, args.steps))
+        a, b, c = statistics.median(one), statistics.median(side_by_side), statistics.median(alone)
         print(f"| {variant} | {a:.1f} samples/s ({cpus} threads) | {b:.1f} samples/s ({cpus} x 1 thread) | "
-              f"{b / a:.2f}x |", flush=True)  # fmt: skip
+              f"{b / a:.2f}x | {c:.1f} samples/s | {a / c:.2f}x |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -40,6 +40,20 @@ def test_the_recommended_variant_is_the_default_and_the_only_one_with_depth_supe
         preset("tiny", "depth", depth_weight=0.0)
 
 
+def test_the_tiny_lifted_models_weight_the_moving_cells_up_less_and_the_papers_rows_keep_enets_weights():
+    for variant in VARIANTS:
+        lifted = variant in ("depth", "lift")
+        assert preset("tiny", variant).enet_c == (1.10 if lifted else 1.02), variant
+        assert preset("tiny", variant).dice_weight == (1.0 if lifted else 0.0), variant
+        assert preset("paper", variant).enet_c == 1.02
+    # a run.json or checkpoint written before the setting existed trained with ENet's 1.02
+    old = {k: v for k, v in preset("tiny", "depth").to_dict().items() if k != "enet_c"}
+    assert TrainConfig.from_dict(old).enet_c == 1.02
+    for c in (1.0, 0.5):
+        with pytest.raises(ConfigError, match="enet_c must be > 1"):
+            preset("tiny", enet_c=c)
+
+
 def test_refusals():
     with pytest.raises(ConfigError, match="preset 'huge'"):
         preset("huge")

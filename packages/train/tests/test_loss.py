@@ -18,6 +18,12 @@ def test_enet_weights_from_frequencies():
     assert weights.positive[0] > weights.positive[1] > weights.negative[1]
     assert max(ChannelWeights.from_frequencies(("never",), (0.0,)).positive) == pytest.approx(1 / math.log(1.02))
     assert weights.to_dict()["moving"]["positive_fraction"] == 0.002
+    # a larger c weights the rare class up less, bounded by 1 / ln c
+    softer = ChannelWeights.from_frequencies(("moving", "static"), (0.002, 0.02), c=1.1)
+    assert softer.positive[0] == pytest.approx(1 / math.log(1.102)) and softer.negative[0] == pytest.approx(
+        1 / math.log(2.098)
+    )
+    assert softer.positive[0] / softer.negative[0] < weights.positive[0] / weights.negative[0]
 
 
 def test_weighted_bce_against_its_formula():

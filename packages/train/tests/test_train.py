@@ -52,7 +52,7 @@ def run(inputs, out, config, progress=None, resume=False):
 
 
 def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_path):
-    config, progress = small_config(), Recorder()
+    config, progress = small_config(enet_c=1.3), Recorder()  # ENet weights other than the default
     summary = run(three_drives, tmp_path / "run", config, progress)
     assert summary["status"] == "completed" and summary["epochs_done"] == 2
     assert summary["samples"] == {"train": 10, "val": 5}
@@ -78,7 +78,10 @@ def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_p
     assert record["inputs"]["labels"]["artifact_id"] and record["inputs"]["pretrained"] is None
     weights = record["loss_weights"]
     assert 0 < weights["moving"]["positive_fraction"] < weights["static"]["positive_fraction"]
+    moving = weights["moving"]
+    assert moving["positive_weight"] == pytest.approx(1 / math.log(config.enet_c + moving["positive_fraction"]))
     log = (folder / "log.txt").read_text()
+    assert f"loss weights (ENet's 1/ln({config.enet_c:g} + p))" in log
     assert "initialised from scratch" in log and "resampled by majority of area" in log
     assert f"10 training samples (drives {DRIVES[0]}, {DRIVES[1]})" in log
     assert load_run_config(folder) == config

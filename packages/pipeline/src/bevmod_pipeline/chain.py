@@ -67,8 +67,7 @@ class ChainConfig:
     # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
     # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time. Two runs on one core each train about 1.4x the samples per minute of
     # one run on two (benchmarks/bench_side_by_side.py), but the runs are another draw: torch's results change in
-    # their last bits with the number of threads, and the weights with them. 1 keeps each run on every core, the
-    # runs the README's tables report; the demo's two runs of unequal length gain a minute side by side.
+    # their last bits with the number of threads, and the weights with them. 1 keeps each run on every core.
     train_jobs: int = 1
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
 
@@ -120,6 +119,9 @@ REPRODUCTION = ChainConfig(
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
     epochs=4,
+    # One run per core: on 2 AVX2 cores 66 minutes instead of 83 one at a time (README, "Results"); the demo's two runs
+    # of unequal length gain a minute that way, and it stays one at a time.
+    train_jobs=0,
 )
 
 

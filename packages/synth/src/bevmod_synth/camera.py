@@ -228,7 +228,8 @@ def _sun_shadows(
         if not (tall[p] and windows):
             continue
         hull = cv2.convexHull(flat[p].astype(np.float32)).reshape(-1, 2).astype(np.float64)
-        polygon = _clip_polygon_to_near(rotate(np.c_[hull, np.zeros(len(hull))], T_cam_map[:3, :3]) + T_cam_map[:3, 3])
+        on_road = np.concatenate([hull, np.zeros((len(hull), 1))], axis=1)
+        polygon = _clip_polygon_to_near(rotate(on_road, T_cam_map[:3, :3]) + T_cam_map[:3, 3])
         if len(polygon) >= 3:
             uv, _ = camera.project(polygon)
             cv2.fillConvexPoly(shade, np.round(uv * 16).astype(np.int32), 1, lineType=cv2.LINE_8, shift=4)
@@ -237,6 +238,8 @@ def _sun_shadows(
 
 def _clip_polygon_to_near(polygon: np.ndarray) -> np.ndarray:
     """The part of a convex polygon (camera frame, (N, 3) in order) in front of the near plane."""
+    if (polygon[:, 2] >= NEAR).all():  # most shadows: nothing to cut
+        return polygon
     out = []
     for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
         if a[2] >= NEAR:

@@ -28,6 +28,7 @@ from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti import OBJECT_TYPES
 from bevmod_model import ModelConfig
+from bevmod_train.loss import ENET_C
 
 # name -> (motion input, head, view transform) of the model package's ModelConfig
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -69,6 +70,9 @@ class TrainConfig:
     precision: str = "auto"
     depth_weight: float = 0.0  # weight of the LiDAR depth loss beside the BCE (variant "depth" only)
     dice_weight: float = 0.0  # weight of a soft-Dice loss on the BEV output beside the BCE
+    # c of the BCE's ENet weights 1 / ln(c + p): 1.02 (ENet's) weights a channel of p = 0.7 % positives 38 to 1.4;
+    # a larger c weights them up less (1.1: 9.9 to 1.4), so a blur around each vehicle costs more (README, "Loss")
+    enet_c: float = ENET_C
     # BCE weight multipliers for the cells of a class's objects (head "bev"), e.g. {"Van": 3, "Truck": 3}
     # for rare classes; empty: every cell as the ENet weights have it (the presets; see README, "Loss").
     # Given as a dict or (name, weight) pairs, kept as pairs so that the configuration stays hashable.
@@ -124,6 +128,8 @@ class TrainConfig:
             )
         if self.dice_weight < 0:
             raise ConfigError(f"dice weight must be >= 0, got {self.dice_weight}")
+        if not self.enet_c > 1:
+            raise ConfigError(f"enet_c must be > 1 (the weights are 1 / ln(enet_c + p)), got {self.enet_c}")
         if self.class_weights:
             weights = dict(self.class_weights)
             if not set(weights) <= set(OBJECT_TYPES) or min(weights.values()) <= 0 or self.model.head != "bev":
@@ -209,6 +215,9 @@ PRESETS = ("paper", "tiny")
 
 
 DEFAULT_DEPTH_WEIGHT = 1.0
+# Measured on the demo's drives (packages/train/README.md, "More levers on the demo's data"): with ENet's 1.02 the
+# moving cells outweigh the rest 27 to 1 and the lifted models paint a blur around each vehicle.
+TINY_LIFTED_ENET_C = 1.10
 
 
 def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConfig:
@@ -230,7 +239,9 @@ def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConf
             lr=5e-3,
             workers=1,
             depth_weight=depth_weight,
-            # soft Dice beside the BCE for the lifted models only: the paper's rows keep the paper's loss
+            # For the lifted models only, where they were measured: the paper's rows keep the paper's loss. Soft Dice
+            # beside the BCE, and ENet weights that weight the moving cells up less (README, "What the levers did").
             dice_weight=1.0 if variant in LIFTED else 0.0,
+            enet_c=TINY_LIFTED_ENET_C if variant in LIFTED else ENET_C,
         )
     return base.with_changes(**overrides)

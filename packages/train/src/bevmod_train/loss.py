@@ -31,12 +31,15 @@ class ChannelWeights:
     negative: tuple[float, ...]
 
     @classmethod
-    def from_frequencies(cls, channels: tuple[str, ...], positive_fraction: tuple[float, ...]) -> ChannelWeights:
+    def from_frequencies(
+        cls, channels: tuple[str, ...], positive_fraction: tuple[float, ...], c: float = ENET_C
+    ) -> ChannelWeights:
+        """ENet's ``1 / ln(c + p)``: the larger ``c``, the less a rare class is weighted up (at most ``1 / ln c``)."""
         return cls(
             channels=channels,
             positive_fraction=positive_fraction,
-            positive=tuple(1 / math.log(ENET_C + p) for p in positive_fraction),
-            negative=tuple(1 / math.log(ENET_C + 1 - p) for p in positive_fraction),
+            positive=tuple(1 / math.log(c + p) for p in positive_fraction),
+            negative=tuple(1 / math.log(c + 1 - p) for p in positive_fraction),
         )
 
     def prior_logits(self) -> tuple[float, ...]:

@@ -118,7 +118,7 @@ def _run(
     """The run itself, its folder locked and checked: continued from state.pt, or started (again) from epoch 0."""
     train_set, val_set, split = _datasets(labels, flow, config, progress)
     fractions = tuple(stored["loss_weights_from"]) if stored else train_set.prepared.positive_fractions()
-    weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions)
+    weights = ChannelWeights.from_frequencies(OUTPUT_CHANNELS, fractions, config.enet_c)
     provenance = make_provenance("train", config.to_dict(), inputs)
     depth_supervision = _depth_supervision(config, train_set)
     run = {
@@ -347,7 +347,7 @@ def _log_setup(
     if run["depth_supervision"]:
         log(f"depth: {run['depth_supervision']}")
     log(
-        "loss weights (ENet's 1/ln(1.02 + p)): "
+        f"loss weights (ENet's 1/ln({config.enet_c:g} + p)): "
         + "; ".join(
             f"{name} p={w['positive_fraction']:.4f} positive {w['positive_weight']:.2f} negative {w['negative_weight']:.2f}"
             for name, w in run["loss_weights"].items()
