@@ -119,8 +119,8 @@ REPRODUCTION = ChainConfig(
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
     epochs=4,
-    # One run per core: on 2 AVX2 cores 66 minutes instead of 83 one at a time (README, "Results"); the demo's two runs
-    # of unequal length gain a minute that way, and it stays one at a time.
+    # One run per core: 52.5 minutes on 2 AVX2 cores, where one at a time took 63-83 (README, "Results"); the demo's two
+    # runs of unequal length gain a minute that way, and it stays one at a time.
     train_jobs=0,
 )
 
