@@ -65,9 +65,10 @@ class ChainConfig:
     device: str = "auto"
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
     # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
-    # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time. Two runs on one core each train about 1.4x the samples per minute of
-    # one run on two (benchmarks/bench_side_by_side.py), but the runs are another draw: torch's results change in
-    # their last bits with the number of threads, and the weights with them. 1 keeps each run on every core.
+    # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time.
+    # Two runs on one core each train about 1.4x the samples per minute of one run on two (bench_side_by_side.py),
+    # but the runs are another draw: torch's results change in their last bits with the number of threads, and the
+    # weights with them. 1 keeps each run on every core.
     train_jobs: int = 1
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
 
@@ -231,7 +232,7 @@ def _claim(out_dir: Path, config: ChainConfig) -> None:
 
 
 def _train_plan(config: ChainConfig, cpus: int) -> list[tuple[list[int], int, int]]:
-    """The training runs as groups of (run numbers, runs side by side, each one's CPU threads; 0: the trainer's default).
+    """The training runs as groups of (run numbers, runs side by side, each one's threads; 0: the trainer's default).
 
     One at a time on a GPU or with ``train_jobs`` 1. Otherwise ``train_jobs`` (0: one per core) side by side, the
     cores shared evenly; the runs left over when they do not divide evenly train after those, on the cores shared

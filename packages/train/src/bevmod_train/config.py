@@ -215,7 +215,7 @@ PRESETS = ("paper", "tiny")
 
 
 DEFAULT_DEPTH_WEIGHT = 1.0
-# Measured on the demo's drives (packages/train/README.md, "More levers on the demo's data"): with ENet's 1.02 the
+# Measured on the demo's drives (packages/train/README.md, "How much a moving cell weighs"): with ENet's 1.02 the
 # moving cells outweigh the rest 27 to 1 and the lifted models paint a blur around each vehicle.
 TINY_LIFTED_ENET_C = 1.10
 
@@ -240,7 +240,8 @@ def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConf
             workers=1,
             depth_weight=depth_weight,
             # For the lifted models only, where they were measured: the paper's rows keep the paper's loss. Soft Dice
-            # beside the BCE, and ENet weights that weight the moving cells up less (README, "What the levers did").
+            # beside the BCE, and ENet weights that weight the moving cells up less (README, "What the levers of the
+            # recipe did").
             dice_weight=1.0 if variant in LIFTED else 0.0,
             enet_c=TINY_LIFTED_ENET_C if variant in LIFTED else ENET_C,
         )
