@@ -17,8 +17,10 @@
    after a warm-up; the ratio is against fp32 eager of the same round set, and
    the largest probability difference from fp32 eager is beside it.
 2. The tiny preset's training step (batch 4: forward, loss, backward, Ranger
-   step, as `bevmod_train.loop.fit` does it) in fp32 and bf16 + channels_last,
-   for the variants flow, ipm and depth, in turns.
+   step, as `bevmod_train.loop.fit` does it) in fp32 with NCHW maps, in fp32
+   with channels_last (what training takes on a CPU since bf16 is not native
+   everywhere) and in bf16 + channels_last, for the variants flow, ipm and
+   depth, in turns.
 3. `bevmod flow` with one worker against the bare OpenCV DIS call on the same
    frames (`bench_flow.bare` and `bench_flow.stage`, in turns).
 
@@ -197,10 +199,12 @@ def network_section(
 # ---------------------------------------------------------------------------- 2. the tiny training step
 
 
-def tiny_training_step(variant: str, amp: torch.dtype | None) -> tuple[Callable[[], None], int]:
+def tiny_training_step(
+    variant: str, amp: torch.dtype | None, layout: torch.memory_format = torch.channels_last
+) -> tuple[Callable[[], None], int]:
     """One optimiser step of the tiny preset's ``variant`` on a fixed random batch, as `bevmod_train.loop.fit`
-    does it (forward, loss, backward, Ranger step), in fp32 or under ``amp`` autocast with channels-last; and the
-    batch size. Also what benchmarks/bench_side_by_side.py times."""
+    does it (forward, loss, backward, Ranger step), in fp32 or under ``amp`` autocast, maps in ``layout`` (what
+    training takes on a CPU: channels_last); and the batch size. Also what benchmarks/bench_side_by_side.py times."""
     from bevmod_model.views import DepthNet
     from bevmod_train import preset
     from bevmod_train.loop import autocast, to_device
@@ -224,14 +228,13 @@ def tiny_training_step(variant: str, amp: torch.dtype | None) -> tuple[Callable[
         batch["target"] = (torch.rand(config.batch_size, 2, height, width, generator=gen) < 0.05).float()
     torch.manual_seed(0)
     net = build_model(config.model).train()
-    if amp is not None:
-        net.to(memory_format=torch.channels_last)
+    net.to(memory_format=layout)
     optimizer = build_optimizer(list(net.parameters()), config)
     criterion = WeightedBCE(ChannelWeights.from_frequencies(OUTPUT_CHANNELS, (0.02, 0.05)))
     depth_loss = DepthLoss(net.view_transform.depths, DepthNet.STRIDE) if config.depth_weight else None
 
     def step() -> None:
-        moved = to_device(batch, CPU, amp)
+        moved = to_device(batch, CPU, layout)
         with autocast(CPU, amp):
             logits, depth_logits = net(moved["rgb"], moved["motion"], moved["P"], with_depth=True)
             loss = criterion(logits, moved["target"])
@@ -246,9 +249,10 @@ def tiny_training_step(variant: str, amp: torch.dtype | None) -> tuple[Callable[
 
 def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
     for variant in variants:
-        runs = {precision: tiny_training_step(variant, amp)
-                for precision, amp in (("fp32", None), ("bf16 + channels_last", torch.bfloat16))}  # fmt: skip
-        batch_size = runs["fp32"][1]
+        settings = (("fp32, NCHW", None, torch.contiguous_format), ("fp32 + channels_last", None, torch.channels_last),
+                    ("bf16 + channels_last", torch.bfloat16, torch.channels_last))  # fmt: skip
+        runs = {name: tiny_training_step(variant, amp, layout) for name, amp, layout in settings}
+        batch_size = runs["fp32, NCHW"][1]
         seconds: dict[str, list[float]] = {}
         for _ in range(rounds):
             for precision, (step, _) in runs.items():
@@ -257,7 +261,7 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
                 for _ in range(steps):
                     step()
                 seconds.setdefault(precision, []).append((time.perf_counter() - started) / steps)
-        base = statistics.median(seconds["fp32"])
+        base = statistics.median(seconds["fp32, NCHW"])
         for precision, times in seconds.items():
             rate = batch_size / statistics.median(times)
             row(f"tiny training step, {variant}", precision, str(batch_size),

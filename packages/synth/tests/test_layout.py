@@ -126,3 +126,36 @@ def test_images_look_like_a_street(exact_root):
     assert not np.allclose(top, bottom, atol=10), "sky above differs from road below"
     png = cv2.imread(str(drive.image_path(0)), cv2.IMREAD_UNCHANGED)
     assert png.shape == (94, 310, 3)
+
+
+def test_a_velodyne_turn_cut_to_the_camera_gives_its_depth_image_as_the_full_turn(
+    exact_root, exact_config, monkeypatch
+):
+    """The chain's drives record CAMERA_VELODYNE_FOV of the turn: every return camera 2 sees, none it does not.
+
+    Without dropout and noise (their draws depend on how many rays there are) the two scans project to the same
+    sparse depth image, and the cut one holds only returns ahead."""
+    from bevmod_core.depth import sparse_depth
+    from bevmod_synth import velodyne as velodyne_module
+    from bevmod_synth.config import CAMERA_VELODYNE_FOV
+    from bevmod_synth.scene import build_scene
+
+    monkeypatch.setattr(velodyne_module, "DROPOUT", 0.0)
+    monkeypatch.setattr(velodyne_module, "RANGE_NOISE_M", 0.0)
+    drive = find_drives(exact_root)[0]
+    calib = drive.calibration
+    scene = build_scene(exact_config.seed, 1, exact_config.frames)  # the drive the sensors of `drive` saw
+    full = velodyne_module.Velodyne(calib.T_imu_velo)
+    cut = velodyne_module.Velodyne(calib.T_imu_velo, fov_deg=CAMERA_VELODYNE_FOV)
+    size = (1242, 375)
+    P = calib.P_cam2(size)
+    for frame in (0, 11):
+        prims = scene.prims_at(frame)
+        scans = [v.scan(scene.T_map_imu[frame], prims, scene.ground, scene.texture_seed, (exact_config.seed, 1, frame))
+                 for v in (full, cut)]  # fmt: skip
+        assert len(scans[1]) < 0.4 * len(scans[0])
+        azimuth = np.degrees(np.arctan2(scans[1][:, 1], scans[1][:, 0]))
+        assert np.abs(azimuth).max() <= CAMERA_VELODYNE_FOV / 2 + 0.1
+        depths = [sparse_depth(scan, calib.T_cam2_velo, P, size) for scan in scans]
+        assert (depths[0] > 0).sum() > 10_000
+        np.testing.assert_allclose(depths[1], depths[0], rtol=0, atol=1e-5)

@@ -25,6 +25,12 @@ def synth(
         bool, typer.Option("--write-flow", help="Also write optical-flow ground truth (flow/*.flo).")
     ] = False,
     velodyne: Annotated[bool, typer.Option("--velodyne/--no-velodyne", help="Write Velodyne scans.")] = True,
+    velodyne_fov: Annotated[
+        float,
+        typer.Option(
+            "--velodyne-fov", help="Degrees of the Velodyne's turn recorded, centred ahead (360: a full turn)."
+        ),
+    ] = 360.0,
     annotation_noise: Annotated[
         float, typer.Option("--annotation-noise", help="Scale of KITTI-like tracklet noise; 0 writes the exact truth.")
     ] = 1.0,
@@ -46,6 +52,7 @@ def synth(
         seed=seed,
         image_size=parse_size(size),
         write_velodyne=velodyne,
+        velodyne_fov=velodyne_fov,
         write_flow=write_flow,
         annotation_noise=annotation_noise,
         first_drive=first_drive,

@@ -89,9 +89,10 @@ class Predictor:
         self.runtime = runtime
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
         self.precision = runtime_precision(runtime, precision, self.device, checkpoint.config)
+        self.memory_format = memory_format(self.device, bf16=self.precision == "bf16")
         if runtime == "torch":
             net = checkpoint.model.to(self.device)
-            self.net = net.to(memory_format=memory_format(self.precision)).eval()  # type: ignore[call-overload]
+            self.net = net.to(memory_format=self.memory_format).eval()  # type: ignore[call-overload]
         else:
             self.net = open_network(checkpoint, runtime, self.precision, self.device, exported, calibration)
 
@@ -128,10 +129,10 @@ class Predictor:
     def _network(self, batch: dict[str, Tensor]) -> Tensor:
         if self.runtime != "torch":  # the runtime brings its own precision and memory layout
             return torch.sigmoid(self.net(batch["rgb"], batch.get("motion"), batch["P"]).to(self.device))
-        rgb = batch["rgb"].to(self.device, memory_format=memory_format(self.precision))
+        rgb = batch["rgb"].to(self.device, memory_format=self.memory_format)
         motion = batch.get("motion")
         if motion is not None:
-            motion = motion.to(self.device, memory_format=memory_format(self.precision))
+            motion = motion.to(self.device, memory_format=self.memory_format)
         with inference(self.device, self.precision):
             logits = self.net(rgb, motion, batch["P"].to(self.device))
         return torch.sigmoid(logits.float())

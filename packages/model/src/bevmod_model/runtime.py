@@ -67,9 +67,11 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
     return contextlib.nullcontext()
 
 
-def memory_format(precision: str) -> torch.memory_format:
-    """channels_last with bf16 (the oneDNN/cuDNN kernels that make bf16 fast want it), contiguous otherwise."""
-    return torch.channels_last if precision == "bf16" else torch.contiguous_format
+def memory_format(device: torch.device, bf16: bool) -> torch.memory_format:
+    """The layout of a network's maps: channels_last on a CPU, in fp32 as in bf16 (oneDNN's convolutions run faster
+    in it: a `tiny` training step 1.2x, its lifted variants' 1.15x, on AVX2 cores in fp32) and with bf16 on CUDA
+    (the cuDNN kernels that make bf16 fast want it); contiguous for fp32 and fp16 on CUDA (not measured there)."""
+    return torch.channels_last if device.type == "cpu" or bf16 else torch.contiguous_format
 
 
 @contextlib.contextmanager

@@ -28,7 +28,7 @@ from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import LabelConfig, label_kitti
 from bevmod_model.runtime import choose_device
 from bevmod_synth import GROUND_TRUTH, SynthConfig, generate
-from bevmod_synth.config import DATE
+from bevmod_synth.config import CAMERA_VELODYNE_FOV, DATE
 from bevmod_synth.generate import drive_name
 from bevmod_train import VARIANTS, preset, train
 from bevmod_train.progress import show_status
@@ -111,7 +111,8 @@ class ChainConfig:
 # The demo scores 32 test drives: a model's moving IoU on groups of 8 of them ranged from 8 to 30 %. Both validate on
 # more drives than they once did (the demo 32, not 8; the reproduction 48, not 12): the thresholds the fewer drives
 # chose were too low for other drives (README, "The validation drives"), costing about a point of moving IoU.
-DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4)
+# Both train one run per core (README, "Results"): about 1.4x the samples per minute of one run on every core.
+DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4, train_jobs=0)
 REPRODUCTION = ChainConfig(
     drives=648,
     val_drives=48,
@@ -119,9 +120,9 @@ REPRODUCTION = ChainConfig(
     frames=8,
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
-    epochs=4,
-    # One run per core: 52.5 minutes on 2 AVX2 cores, where one at a time took 63-83 (README, "Results"); the demo's two
-    # runs of unequal length gain a minute that way, and it stays one at a time.
+    # Every run's best epoch was its last at 4 (README, "What limits it"); the faster training step of channels-last
+    # maps in fp32 makes room for a fifth within the hour on 2 AVX2 cores.
+    epochs=5,
     train_jobs=0,
 )
 
@@ -144,10 +145,12 @@ def run_chain(out_dir: str | Path, config: ChainConfig = DEMO, progress: Progres
     steps: list[str] = []
     progress.start("chain", "chain", 4 + len(config.variants))
 
+    # The Velodyne records the part of its turn camera 2 sees: all that the depth labels use, at a third of the cost.
     synth_configs = [
-        SynthConfig(drives=config.drives, frames=config.frames, seed=config.seed, image_size=config.image_size),
+        SynthConfig(drives=config.drives, frames=config.frames, seed=config.seed, image_size=config.image_size,
+                    velodyne_fov=CAMERA_VELODYNE_FOV),
         SynthConfig(drives=config.test_drives, frames=config.frames, seed=config.seed + TEST_SEED_OFFSET,
-                    image_size=config.image_size, first_drive=config.drives + 1),
+                    image_size=config.image_size, first_drive=config.drives + 1, velodyne_fov=CAMERA_VELODYNE_FOV),
     ]  # fmt: skip
     all_drives = (*config.train, *config.validation, *config.test)
     if all((kitti / DATE / name / GROUND_TRUTH).is_file() for name in all_drives):

@@ -10,6 +10,9 @@ from bevmod_core.errors import ConfigError
 
 FULL_SIZE = (1242, 375)  # S_rect_02 of the 2011_09_26 calibration
 DATE = "2011_09_26"  # the calibration's date folder; drives are named after it
+# Camera 2 sees 81 degrees of the turn at any image size (its focal length scales with the width); the Velodyne
+# sits 0.27 m behind it, so 110 degrees hold every return that projects into the image, with margin.
+CAMERA_VELODYNE_FOV = 110.0
 
 
 @dataclass(frozen=True)
@@ -21,6 +24,9 @@ class SynthConfig:
     seed: int = 0
     image_size: tuple[int, int] = FULL_SIZE  # (width, height) of the written images
     write_velodyne: bool = True
+    # Degrees of the Velodyne's turn recorded, centred ahead where camera 2 looks: 360 is KITTI's full turn; the
+    # chain's drives take `CAMERA_VELODYNE_FOV`, all of the scan that camera-2 depth labels use, at a third of its cost.
+    velodyne_fov: float = 360.0
     write_flow: bool = False
     annotation_noise: float = 1.0  # scale of KITTI-like tracklet noise; 0 writes the truth
     first_drive: int = 1  # number of the first drive folder (``..._drive_0001_sync``)
@@ -35,6 +41,8 @@ class SynthConfig:
         w, h = self.image_size
         if not (16 <= w <= 4 * FULL_SIZE[0] and 16 <= h <= 4 * FULL_SIZE[1]):
             raise ConfigError(f"image size {w}x{h} is out of range 16x16..{4 * FULL_SIZE[0]}x{4 * FULL_SIZE[1]}")
+        if not 0.0 < self.velodyne_fov <= 360.0:
+            raise ConfigError(f"velodyne field of view must be in (0, 360] degrees, got {self.velodyne_fov}")
         if not 0.0 <= self.annotation_noise <= 10.0:
             raise ConfigError(f"annotation noise must be in 0..10, got {self.annotation_noise}")
         if self.first_drive < 1 or self.first_drive + self.drives - 1 > 9999:

@@ -194,7 +194,8 @@ def _read_truth(folder: Path) -> dict[str, Any] | None:
 
 def _made_otherwise(truth: dict[str, Any], config: SynthConfig) -> str | None:
     """How the run that wrote a drive differs from ``config`` and this installation, in words; None if it does not."""
-    old, new = truth.get("config", {}), config.to_dict()
+    # A key a drive's record lacks was added since: the drive was made as its default makes them.
+    old, new = {**SynthConfig().to_dict(), **truth.get("config", {})}, config.to_dict()
     changes = [f"{key} {old.get(key)} -> {new[key]}" for key in new if old.get(key) != new[key]]
     if changes:
         return "was made with another configuration (" + ", ".join(changes) + ")"
@@ -257,7 +258,7 @@ def _write_frames(
     camera = Camera(calib.P_cam2(config.image_size), config.image_size)
     rays = Rays.of(camera)
     T_imu_cam = invert(calib.T_cam2_imu)
-    velodyne = Velodyne(invert(calib.T_velo_imu))
+    velodyne = Velodyne(invert(calib.T_velo_imu), fov_deg=config.velodyne_fov)
     vis = Visibility.empty(len(scene.tracks), scene.num_frames)
     previous = None
     for f in range(scene.num_frames):

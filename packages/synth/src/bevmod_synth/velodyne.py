@@ -3,7 +3,9 @@
 The beams follow the sensor's two blocks (32 upper lasers about 1/3 degree
 apart down to -8.33 degrees, 32 lower ones about 1/2 degree apart); the
 azimuth step is 0.18 degrees. Returns beyond 120 m are dropped, as are about
-2 % at random; ranges get 2 cm of noise. Reflectance comes from the surface
+2 % at random; ranges get 2 cm of noise. ``fov_deg`` below 360 records only
+that much of the turn, centred ahead (on the Velodyne's x axis, where camera 2
+looks): the rest of the turn is never ray-cast. Reflectance comes from the surface
 material and the angle of incidence. The sweep is taken as instantaneous at
 the frame time (KITTI's scans are motion-distorted over their 0.1 s turn).
 """
@@ -27,12 +29,15 @@ _REFLECTANCE = np.array([REFLECTANCE.get(Material(m), np.nan) for m in range(max
 class Velodyne:
     """The scanner mounted at ``T_imu_velo`` on the ego."""
 
-    def __init__(self, T_imu_velo: np.ndarray, azimuth_step_deg: float = AZIMUTH_STEP_DEG):
+    def __init__(self, T_imu_velo: np.ndarray, azimuth_step_deg: float = AZIMUTH_STEP_DEG, fov_deg: float = 360.0):
         self.T_imu_velo = T_imu_velo
         self.elevation = np.deg2rad(ELEVATIONS_DEG)
-        cols = round(360.0 / azimuth_step_deg)
+        self.turn_columns = round(360.0 / azimuth_step_deg)
         # column 0 looks backwards and the turn goes counter-clockwise, so the seam is behind the car
-        self.azimuth = -np.pi + (np.arange(cols) + 0.5) * (2 * np.pi / cols)
+        turn = -np.pi + (np.arange(self.turn_columns) + 0.5) * (2 * np.pi / self.turn_columns)
+        recorded = np.flatnonzero(np.abs(turn) <= np.deg2rad(fov_deg) / 2 + 1e-9)  # one run of columns around 0
+        self.first_column = int(recorded[0])
+        self.azimuth = turn[recorded]
         el, az = np.meshgrid(self.elevation, self.azimuth, indexing="ij")
         self.dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
 
@@ -78,8 +83,17 @@ class Velodyne:
         return scan
 
     def _windows(self, corners_velo: np.ndarray) -> list[list[tuple[int, int, int, int]]]:
-        """Per solid, the (beam, column) windows its bounding box can cover, split at the seam behind."""
-        cols = len(self.azimuth)
+        """Per solid, the (beam, column) windows its bounding box can cover among the recorded columns."""
+        first, recorded = self.first_column, len(self.azimuth)
+        return [
+            [(a, b, max(lo, first) - first, min(hi, first + recorded) - first) for a, b, lo, hi in windows
+             if min(hi, first + recorded) > max(lo, first)]
+            for windows in self._turn_windows(corners_velo)
+        ]  # fmt: skip
+
+    def _turn_windows(self, corners_velo: np.ndarray) -> list[list[tuple[int, int, int, int]]]:
+        """Per solid, the (beam, column) windows of the full turn its bounding box can cover, split at the seam."""
+        cols = self.turn_columns
         step = 2 * np.pi / cols
         centre = corners_velo.mean(axis=1)
         radius = np.linalg.norm(corners_velo[:, :, :2] - centre[:, None, :2], axis=2).max(axis=1)

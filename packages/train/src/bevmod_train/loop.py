@@ -45,6 +45,7 @@ class Parts:
     val_loader: DataLoader
     processes: Processes
     amp_dtype: torch.dtype | None
+    memory_format: torch.memory_format  # the network's and its input images' (bevmod_model.runtime.memory_format)
     run_dir: Path
     record: TrainingRecord  # what every checkpoint of the run says about it; epoch, metrics, threshold added per epoch
     log: Callable[[str], None]
@@ -64,7 +65,7 @@ def fit(p: Parts, start_epoch: int) -> str:
         key, started, loss_sum, steps = f"epoch {epoch + 1}", time.perf_counter(), 0.0, len(p.train_loader)
         p.progress.start(key, f"epoch {epoch + 1}/{p.config.epochs}", steps)
         for step, batch in enumerate(p.train_loader):
-            batch = to_device(batch, device, p.amp_dtype)
+            batch = to_device(batch, device, p.memory_format)
             with autocast(device, p.amp_dtype):
                 logits, depth_logits = p.model(batch["rgb"], batch.get("motion"), batch["P"], with_depth=True)
                 loss = p.criterion(logits, batch["target"], batch.get("cell_weight"))
@@ -179,14 +180,13 @@ def early_stop(p: Parts, epochs_done: int) -> str | None:
 
 
 def to_device(
-    batch: dict[str, torch.Tensor], device: torch.device, amp_dtype: torch.dtype | None
+    batch: dict[str, torch.Tensor], device: torch.device, memory_format: torch.memory_format
 ) -> dict[str, torch.Tensor]:
-    """The batch on ``device``; images in channels-last memory under bf16 autocast, as the network is."""
+    """The batch on ``device``, its images in the network's memory format."""
     moved = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
-    if amp_dtype == torch.bfloat16:
-        for key in ("rgb", "motion"):
-            if key in moved:
-                moved[key] = moved[key].contiguous(memory_format=torch.channels_last)
+    for key in ("rgb", "motion"):
+        if key in moved:
+            moved[key] = moved[key].contiguous(memory_format=memory_format)
     return moved
 
 
@@ -210,12 +210,12 @@ def evaluate(p: Parts) -> tuple[IoUCounter, IoUCounter | None]:
     counter = IoUCounter(2, device)
     flipped = IoUCounter(2, device) if p.config.measures_flip_average else None
     for batch in p.val_loader:
-        batch = to_device(batch, device, p.amp_dtype)
+        batch = to_device(batch, device, p.memory_format)
         with autocast(device, p.amp_dtype):
             logits = p.net(batch["rgb"], batch.get("motion"), batch["P"])
         counter.update(logits, batch["target"], p.criterion(logits, batch["target"]))
         if flipped is not None:
-            mirrored = to_device(mirrored_inputs(batch, motion), device, p.amp_dtype)
+            mirrored = to_device(mirrored_inputs(batch, motion), device, p.memory_format)
             with autocast(device, p.amp_dtype):
                 mirror_logits = p.net(mirrored["rgb"], mirrored.get("motion"), mirrored["P"])
             prob = flip_averaged(torch.sigmoid(logits.float()), torch.sigmoid(mirror_logits.float()), batch["P"], head)

@@ -44,7 +44,7 @@ from bevmod_model import (
     build_model,
     load_imagenet,
 )
-from bevmod_model.runtime import cpu_has_bf16
+from bevmod_model.runtime import cpu_has_bf16, memory_format
 from bevmod_model.views import DepthNet, LiftSplat
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
@@ -248,8 +248,8 @@ def _parts(
     sampler = EpochSampler(train_set, processes.rank, processes.world, config.seed)
     optimizer = build_optimizer(list(model.parameters()), config)
     amp_dtype = _amp_dtype(config, processes.device)
-    if amp_dtype == torch.bfloat16:  # the oneDNN and cuDNN kernels that make bf16 fast want channels-last memory
-        net.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+    layout = memory_format(processes.device, bf16=amp_dtype == torch.bfloat16)
+    net.to(memory_format=layout)  # type: ignore[call-overload]
     val_share = Subset(val_set, range(processes.rank, len(val_set), processes.world))
     return Parts(
         config=config,
@@ -265,6 +265,7 @@ def _parts(
         val_loader=_loader(val_share, batch, processes),
         processes=processes,
         amp_dtype=amp_dtype,
+        memory_format=layout,
         run_dir=run_dir,
         record=record,
         log=log,
