@@ -69,8 +69,9 @@ def autocast(device: torch.device, precision: str) -> contextlib.AbstractContext
 
 def memory_format(device: torch.device, bf16: bool) -> torch.memory_format:
     """The layout of a network's maps: channels_last on a CPU, in fp32 as in bf16 (oneDNN's convolutions run faster
-    in it: a `tiny` training step 1.2x, its lifted variants' 1.15x, on AVX2 cores in fp32) and with bf16 on CUDA
-    (the cuDNN kernels that make bf16 fast want it); contiguous for fp32 and fp16 on CUDA (not measured there)."""
+    in it: the `tiny` training step of flow 1.21x, front 1.16x, depth 1.09x on AVX2 cores in fp32, bench_speed.py)
+    and with bf16 on CUDA (the cuDNN kernels that make bf16 fast want it); contiguous for fp32 and fp16 on CUDA
+    (not measured there)."""
     return torch.channels_last if device.type == "cpu" or bf16 else torch.contiguous_format
 
 
