@@ -7,7 +7,8 @@
 
 1. The paper's network (RGB + flow, learned view transform, 832x256, random
    weights) through `bevmod_model.Predictor.network`, the call `bevmod eval`
-   times (inputs to probabilities): torch fp32 eager; bf16 autocast alone;
+   times (inputs to probabilities): torch fp32 eager (channels-last maps on a
+   CPU, as `bevmod eval` runs it) and the same in NCHW; bf16 autocast alone;
    bf16 autocast + channels_last (`--precision bf16`); torch.compile of both
    where it works on this CPU; the network exported to ONNX (`bevmod export`)
    in ONNX Runtime fp32 and OpenVINO fp32, bf16 and int8 (`--runtime`; int8
@@ -101,15 +102,19 @@ def network_paths(
         checkpoint = Checkpoint(copy.deepcopy(base), config, TrainingRecord(), "bench")  # each its own memory format
         return Predictor(checkpoint, device, **options)
 
-    paths["torch fp32 eager"] = predictor(precision="fp32").network
-    autocast_only = copy.deepcopy(base).to(device)
+    paths["torch fp32 eager"] = predictor(precision="fp32").network  # channels-last on a CPU, as eval runs it
+    nchw = copy.deepcopy(base).to(device)
 
-    def bf16_nchw(batch: dict) -> torch.Tensor:
-        with torch.inference_mode(), torch.autocast(device.type, dtype=torch.bfloat16):
-            inputs = [None if batch.get(k) is None else batch[k].to(device) for k in ("rgb", "motion", "P")]
-            return torch.sigmoid(autocast_only(*inputs).float())
+    def nchw_path(dtype: torch.dtype | None) -> Callable[[dict], torch.Tensor]:
+        def run(batch: dict) -> torch.Tensor:
+            with torch.inference_mode(), torch.autocast(device.type, dtype=dtype or torch.float32, enabled=bool(dtype)):
+                inputs = [None if batch.get(k) is None else batch[k].to(device) for k in ("rgb", "motion", "P")]
+                return torch.sigmoid(nchw(*inputs).float())
 
-    paths["torch bf16 autocast, NCHW"] = bf16_nchw
+        return run
+
+    paths["torch fp32, NCHW"] = nchw_path(None)
+    paths["torch bf16 autocast, NCHW"] = nchw_path(torch.bfloat16)
     paths["torch bf16 + channels_last (--precision bf16)"] = predictor(precision="bf16").network
     for precision in ("fp32", "bf16"):
         name = f"torch.compile {precision}" + (" + channels_last" if precision == "bf16" else "")
