@@ -110,6 +110,6 @@ def typecheck(session: nox.Session) -> None:
 
 @nox.session(default=False)
 def reproduce(session: nox.Session) -> None:
-    """The reproduction study (53 minutes in fp32 on 2 AVX2 cores): `bevmod reproduce reproduction/`; options pass through."""
+    """The reproduction study (59 minutes in fp32 on 2 AVX2 cores): `bevmod reproduce reproduction/`; options pass through."""
     install(session, members()["bevmod"])
     session.run("bevmod", "reproduce", *(session.posargs or ["reproduction"]))

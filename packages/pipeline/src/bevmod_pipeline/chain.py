@@ -104,10 +104,10 @@ class ChainConfig:
 
 # Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
 # More drives for fewer epochs than the recipe measured before (the demo 288 training drives x 4 epochs instead of
-# 72 x 16, the reproduction 600 x 4 instead of 150 x 14): a drive costs about a second to make, label and flow, a
+# 72 x 16, the reproduction 600 x 5 instead of 150 x 14): a drive costs about a second to make, label and flow, a
 # training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
 # minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
-# 2 CPU cores with AMX: under 15 for the demo (about 12), under 60 for the reproduction (45; 62.5 in fp32 on AVX2).
+# 2 CPU cores: under 15 for the demo, under 60 for the reproduction (13.7 and 58.9 in fp32 on AVX2 at e4f6b85).
 # The demo scores 32 test drives: a model's moving IoU on groups of 8 of them ranged from 8 to 30 %. Both validate on
 # more drives than they once did (the demo 32, not 8; the reproduction 48, not 12): the thresholds the fewer drives
 # chose were too low for other drives (README, "The validation drives"), costing about a point of moving IoU.
@@ -121,7 +121,7 @@ REPRODUCTION = ChainConfig(
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
     # Every run's best epoch was its last at 4 (README, "What limits it"); the faster training step of channels-last
-    # maps in fp32 makes room for a fifth within the hour on 2 AVX2 cores.
+    # maps in fp32 makes room for a fifth within the hour on 2 AVX2 cores (58.9 minutes at e4f6b85).
     epochs=5,
     train_jobs=0,
 )
