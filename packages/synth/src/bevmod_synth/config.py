@@ -41,8 +41,8 @@ class SynthConfig:
         w, h = self.image_size
         if not (16 <= w <= 4 * FULL_SIZE[0] and 16 <= h <= 4 * FULL_SIZE[1]):
             raise ConfigError(f"image size {w}x{h} is out of range 16x16..{4 * FULL_SIZE[0]}x{4 * FULL_SIZE[1]}")
-        if not 0.0 < self.velodyne_fov <= 360.0:
-            raise ConfigError(f"velodyne field of view must be in (0, 360] degrees, got {self.velodyne_fov}")
+        if not 1.0 <= self.velodyne_fov <= 360.0:  # below a degree a few azimuth steps, or none, would be recorded
+            raise ConfigError(f"velodyne field of view must be 1..360 degrees, got {self.velodyne_fov}")
         if not 0.0 <= self.annotation_noise <= 10.0:
             raise ConfigError(f"annotation noise must be in 0..10, got {self.annotation_noise}")
         if self.first_drive < 1 or self.first_drive + self.drives - 1 > 9999:
