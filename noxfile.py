@@ -1,4 +1,4 @@
-"""bevmod's automation: `nox` runs the default sessions (tests of every package, e2e, lint).
+"""bevmod's automation: `nox` runs the default sessions (tests of every package, e2e, lint, typecheck).
 
 Each package's tests run in an environment with only that package and its
 declared dependencies, so an undeclared import fails. torch is installed first
@@ -16,7 +16,7 @@ import tomllib
 
 ROOT = Path(__file__).parent
 TORCH = "torch==2.13.0"
-nox.options.sessions = ["tests", "e2e", "lint"]
+nox.options.sessions = ["tests", "e2e", "lint", "typecheck"]
 nox.options.default_venv_backend = "venv"
 nox.options.reuse_existing_virtualenvs = False
 
@@ -88,18 +88,26 @@ def tests(session: nox.Session, package: str) -> None:
 def e2e(session: nox.Session) -> None:
     """Run the `bevmod` command end to end (tests/ at the root) with every package installed."""
     install(session, members()["bevmod"])
-    session.run("pytest", "tests", *session.posargs)
+    session.run("pytest", "tests", "--ignore", "tests/reliability", *session.posargs)
+
+
+@nox.session(default=False)
+def reliability(session: nox.Session) -> None:
+    """Every reliability promise through the command (tests/reliability): bad inputs, damage, kills, full disks."""
+    install(session, members()["bevmod"])
+    session.run("pytest", "tests/reliability", *session.posargs)
 
 
 @nox.session
 def lint(session: nox.Session) -> None:
-    """ruff: lint and formatting."""
+    """ruff (lint and formatting), and the figures of the docs against their result files."""
     session.install("ruff>=0.6")
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
+    session.run("python", "docs/render.py", "--check")
 
 
-@nox.session(default=False)
+@nox.session
 def typecheck(session: nox.Session) -> None:
     """mypy over every package's sources."""
     install(session, members()["bevmod"])
@@ -110,6 +118,6 @@ def typecheck(session: nox.Session) -> None:
 
 @nox.session(default=False)
 def reproduce(session: nox.Session) -> None:
-    """The reproduction study (59 minutes in fp32 on 2 AVX2 cores): `bevmod reproduce reproduction/`; options pass through."""
+    """The reproduction study (about an hour on 2 CPU cores): `bevmod reproduce reproduction/`; options pass through."""
     install(session, members()["bevmod"])
     session.run("bevmod", "reproduce", *(session.posargs or ["reproduction"]))

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 
 import pytest
 
 from bevmod_cli.testing import bevmod, bevmod_ok
+from bevmod_train import load_run_config
 
 DRIVE = "2011_09_26_drive_0001_sync"
 
@@ -60,6 +62,25 @@ def test_train_tiny_then_resume_the_finished_run(inputs, tmp_path):
     assert again.returncode == 0 and again.stdout.startswith(f"completed: {run} after 1/1 epochs"), again.stderr
 
 
+def test_a_run_repeats_from_its_config_file_and_set_reaches_every_field(inputs, tmp_path):
+    labels, flow = map(str, inputs)
+    first, second = tmp_path / "first", tmp_path / "second"
+    sets = ("--set", "preset=tiny", "--set", "variant=lift", "--set", "epochs=1", "--set", "batch_size=2")
+    sets += ("--set", "val_drives=['*_0002_sync']", "--set", "model.encoder_width=8", "--set", "model.grid.cell=1.0")
+    bevmod_ok("train", labels, flow, "--out", str(first), *sets, "--set", "workers=0")
+    resolved = load_run_config(first)
+    assert (resolved.model.encoder_width, resolved.model.grid.cell, resolved.variant) == (8, 1.0, "lift")
+    bevmod_ok("train", labels, flow, "--out", str(second), "--config", str(first / "config.toml"))
+    assert load_run_config(second) == resolved
+    assert [json.loads(line)["train_loss"] for line in (first / "metrics.jsonl").read_text().splitlines()] == [
+        json.loads(line)["train_loss"] for line in (second / "metrics.jsonl").read_text().splitlines()
+    ]
+    # the command's own options win over --set, which wins over the file
+    bevmod_ok("train", labels, flow, "--out", str(tmp_path / "third"), "--config", str(first / "config.toml"),
+              "--set", "lr=0.002", "--lr", "0.003")  # fmt: skip
+    assert load_run_config(tmp_path / "third").lr == 0.003
+
+
 def _error_line(result: subprocess.CompletedProcess[str]) -> str:
     assert result.returncode == 1 and "Traceback" not in result.stderr, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
@@ -84,5 +105,15 @@ def test_refusals_are_one_line(inputs, tmp_path):
     )
     assert "no training frame has a depth map (no Velodyne scans)" in _error_line(
         bevmod("train", labels, flow, "--out", str(tmp_path / "d"), "--preset", "tiny", "--val-drives", "*_0002_sync")
+    )
+    assert "--set 'lr' is not FIELD=VALUE" in _error_line(
+        bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--set", "lr")
+    )
+    assert "unknown training configuration keys ['learning_rate']" in _error_line(
+        bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--set", "learning_rate=1")
+    )
+    (tmp_path / "bad.toml").write_text("lr = ")
+    assert "not a TOML configuration file" in _error_line(
+        bevmod("train", labels, flow, "--out", str(tmp_path / "r"), "--config", str(tmp_path / "bad.toml"))
     )
     assert "flow cache does not exist" in _error_line(bevmod("train", labels, str(tmp_path / "no.h5"), "--out", "r"))

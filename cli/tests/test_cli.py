@@ -17,9 +17,11 @@ def test_help_lists_the_commands():
         assert command in result.stdout
 
 
-def test_version():
+def test_version_is_the_commands_own():
+    from importlib.metadata import version
+
     result = bevmod("--version")
-    assert result.returncode == 0 and result.stdout.startswith("bevmod ")
+    assert result.returncode == 0 and result.stdout.splitlines()[0] == f"bevmod {version('bevmod')}"
 
 
 def test_info_of_the_real_sample(kitti_sample):

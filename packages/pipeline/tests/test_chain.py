@@ -72,6 +72,8 @@ def test_every_artifact_is_there(chain):
     assert test_truth["seed"] == TINY.seed + TEST_SEED_OFFSET
     index = (out / "INDEX.md").read_text()
     assert "runs/front/" in index and "Foxglove" in index
+    assert "Training drives: 2 drives, `2011_09_26_drive_0001_sync` to `2011_09_26_drive_0002_sync`." in index
+    assert "Validation drives (best epoch, decision threshold, flip averaging): `2011_09_26_drive_0003_sync`." in index
 
 
 def test_the_runs_trained_side_by_side_each_named_in_its_lines_and_bars(chain, shown):

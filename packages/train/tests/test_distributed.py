@@ -29,7 +29,7 @@ from train_inputs import small_config
 from bevmod_train.run import train
 
 summary = train(sys.argv[1], sys.argv[2], sys.argv[3], small_config(batch_size=4))
-print("SUMMARY", json.dumps(summary))
+print("SUMMARY", json.dumps(summary.to_dict()))
 """
 
 
@@ -49,7 +49,7 @@ def test_two_processes_train_one_run_written_by_rank_0(three_drives, tmp_path):
     summaries = [json.loads(line.split(" ", 1)[1]) for line in result.stdout.splitlines() if line.startswith("SUMMARY")]
     assert len(summaries) == 2 and summaries[0]["processes"] == 2
     assert summaries[0]["status"] == summaries[1]["status"] == "completed"
-    assert summaries[0]["last"]["val_moving_iou"] == summaries[1]["last"]["val_moving_iou"]
+    assert summaries[0]["last"]["moving_iou"] == summaries[1]["last"]["moving_iou"]
 
     log = (folder / "log.txt").read_text()
     assert log.count("bevmod train:") == 1 and "over 2 process(es)" in log  # rank 0 alone writes the run

@@ -122,7 +122,7 @@ def straight(three_drives, tmp_path_factory) -> Path:
     """
     out = tmp_path_factory.mktemp("straight") / "run"
     summary = train(three_drives.labels, three_drives.flow, out, config_())
-    assert summary["status"] == "completed" and summary["best"]["epoch"] == best_after(out, 3)
+    assert summary.status == "completed" and summary.best.epoch == best_after(out, 3)
     assert best_after(out, 2) == 2  # so that a kill can leave best.pt ahead of the state (the cases below)
     return out
 
@@ -172,7 +172,7 @@ def test_a_run_killed_before_its_first_state_is_restarted_in_place(three_drives,
     assert (out / "last.pt").exists() == kill_at.startswith("rename")
 
     summary = train(three_drives.labels, three_drives.flow, out, config_(), resume=then == "resume")
-    assert summary["status"] == "completed" and summary["epochs_done"] == 3
+    assert summary.status == "completed" and summary.epochs_done == 3
     assert_same_run(out, straight)
     log = (out / "log.txt").read_text()
     assert ("restarted" in log) == (kill_at != "advance:prepare training")
@@ -210,7 +210,7 @@ def test_a_run_killed_while_saving_resumes_from_its_last_complete_state(
         train(three_drives.labels, three_drives.flow, out, config_())
 
     summary = train(three_drives.labels, three_drives.flow, out, config_(), resume=True)
-    assert summary["status"] == "completed" and summary["best"]["epoch"] == best_after(straight, 3)
+    assert summary.status == "completed" and summary.best.epoch == best_after(straight, 3)
     assert_same_run(out, straight)
     if best_epoch > state_epochs:
         assert "that epoch is redone as the best" in (out / "log.txt").read_text()
@@ -242,7 +242,7 @@ def test_a_full_disk_before_the_first_checkpoint_is_one_error_and_the_rerun_fini
 
         _grow(fs, "128m")
         summary = train(three_drives.labels, three_drives.flow, out, config_())  # the same command, restarted
-        assert summary["status"] == "completed"
+        assert summary.status == "completed"
         assert_same_run(out, straight)
 
 
@@ -260,7 +260,7 @@ def test_a_full_disk_while_saving_the_state_keeps_the_last_complete_one_to_resum
 
         _grow(fs, "128m")
         summary = train(three_drives.labels, three_drives.flow, out, config_(), resume=True)
-        assert summary["status"] == "completed"
+        assert summary.status == "completed"
         assert_same_run(out, straight)
 
 

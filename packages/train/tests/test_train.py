@@ -54,9 +54,9 @@ def run(inputs, out, config, progress=None, resume=False):
 def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_path):
     config, progress = small_config(enet_c=1.3), Recorder()  # ENet weights other than the default
     summary = run(three_drives, tmp_path / "run", config, progress)
-    assert summary["status"] == "completed" and summary["epochs_done"] == 2
-    assert summary["samples"] == {"train": 10, "val": 5}
-    assert summary["split"] == {"train": list(DRIVES[:2]), "val": [DRIVES[2]]}
+    assert summary.status == "completed" and summary.epochs_done == 2
+    assert summary.samples == {"train": 10, "val": 5}
+    assert summary.split == {"train": list(DRIVES[:2]), "val": [DRIVES[2]]}
     assert [key for key, _, _ in progress.started] == ["prepare training", "prepare validation", "epoch 1", "epoch 2"]
     assert all("samples/s" in text and text.startswith("loss ") for text in progress.statuses)
 
@@ -68,7 +68,7 @@ def test_a_run_writes_checkpoints_metrics_curves_and_its_log(three_drives, tmp_p
     assert 0 < record.threshold < 1 and "validation drives" in record.threshold_chosen_on
     assert record.threshold == record.metrics["val_threshold"]
     best = load_checkpoint(folder / "best.pt", expect_config=config.model)
-    assert best.record.epoch == summary["best"]["epoch"]
+    assert best.record.epoch == summary.best.epoch
     rows = [json.loads(line) for line in (folder / "metrics.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in rows] == [1, 2] and all(math.isfinite(r["val_loss"]) for r in rows)
     assert (folder / "metrics.csv").read_text().splitlines()[0].startswith("epoch,train_loss,val_loss,val_moving_iou")
@@ -97,7 +97,7 @@ def test_the_log_names_a_long_split_by_its_count_and_ends():
 def test_every_variant_trains(three_drives, tmp_path, variant):
     config = small_config(variant, classes="all" if variant == "front" else "vehicles", epochs=1)
     summary = run(three_drives, tmp_path / "run", config)
-    assert summary["status"] == "completed"
+    assert summary.status == "completed"
     assert load_checkpoint(tmp_path / "run" / "last.pt").config.head == ("front" if variant == "front" else "bev")
 
 
@@ -108,7 +108,7 @@ def test_interrupted_and_resumed_run_ends_with_the_weights_of_an_uninterrupted_o
         run(three_drives, tmp_path / "cut", config, Recorder(interrupt_at="epoch 3"))
     assert load_state(tmp_path / "cut" / "state.pt")["epochs_done"] == 2
     summary = run(three_drives, tmp_path / "cut", config.with_changes(workers=1), resume=True)  # workers: speed only
-    assert summary["epochs_done"] == 3
+    assert summary.epochs_done == 3
 
     straight = load_state(tmp_path / "straight" / "state.pt")
     resumed = load_state(tmp_path / "cut" / "state.pt")
@@ -194,8 +194,8 @@ def test_non_finite_loss_stops_and_keeps_the_last_good_checkpoint(three_drives, 
     monkeypatch.setattr(WeightedBCE, "forward", diverging)
     progress = Recorder()
     summary = run(three_drives, tmp_path / "run", small_config(epochs=3), progress)
-    assert summary["status"] == "stopped: non-finite training loss (nan) at epoch 2 step 1"
-    assert summary["epochs_done"] == 1
+    assert summary.status == "stopped: non-finite training loss (nan) at epoch 2 step 1"
+    assert summary.epochs_done == 1
     assert any("the last good checkpoint is last.pt (epoch 1)" in line for line in progress.lines)
     assert load_checkpoint(tmp_path / "run" / "last.pt").record.epoch == 1
     assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
@@ -232,7 +232,7 @@ def scanned(tmp_path_factory):
 def test_the_depth_variant_learns_depth_from_the_scans_and_says_so(scanned, tmp_path):
     config = small_config("depth", model={"lift_depth_bins": 24}, epochs=1, precision="bf16")
     summary = run(scanned, tmp_path / "run", config, Recorder())
-    assert summary["status"] == "completed"
+    assert summary.status == "completed"
     record = load_checkpoint(tmp_path / "run" / "best.pt").record
     assert record.variant == "depth" and "on 10 of 10 training frames" in record.depth_supervision
     log = (tmp_path / "run" / "log.txt").read_text()

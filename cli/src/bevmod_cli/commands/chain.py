@@ -10,27 +10,30 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from bevmod_cli.options import CONFIG, DEVICE, SETS, TRAIN_JOBS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_model.runtime import choose_device, resolve_precision
 from bevmod_pipeline import DEMO, REPRODUCTION, ChainConfig, run_chain
 from bevmod_synth import parse_size
-
-TRAIN_JOBS = typer.Option(
-    "--train-jobs",
-    help="Training runs side by side on a CPU, the cores shared (0: one per core; runs left over train after them "
-    "on more cores each); more samples per minute, but other weights than one run at a time.",
-)
+from bevmod_train import parse_sets, read_config_file
+from bevmod_train.settings import merged
 
 
 def demo(
     out_dir: Annotated[
         Path, typer.Argument(help="Folder for every artifact (new, or a demo folder to continue).")
     ] = Path("demo"),
-    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    device: Annotated[str, DEVICE] = "auto",
     train_jobs: Annotated[int, TRAIN_JOBS] = DEMO.train_jobs,
+    config_file: Annotated[Path | None, CONFIG] = None,
+    sets: Annotated[list[str] | None, SETS] = None,
 ) -> None:
-    """Synthetic drives -> labels -> flow -> train (end-to-end BEV and front view + IPM) -> eval; print the comparison."""
-    _run(out_dir, dataclasses.replace(DEMO, device=device, train_jobs=train_jobs), "demo")
+    """Synthetic drives -> labels -> flow -> train (end-to-end BEV and front view + IPM) -> eval; print the comparison.
+
+    --config and --set change every run's training configuration (not its preset, variant or split).
+    """
+    settings = _train_settings(config_file, sets)
+    _run(out_dir, dataclasses.replace(DEMO, device=device, train_jobs=train_jobs, train_settings=settings), "demo")
 
 
 def reproduce(
@@ -59,8 +62,10 @@ def reproduce(
             "--epochs", help=f"Epochs per run (default: {REPRODUCTION.epochs} for tiny, the preset's otherwise)."
         ),
     ] = None,
-    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    device: Annotated[str, DEVICE] = "auto",
     train_jobs: Annotated[int, TRAIN_JOBS] = REPRODUCTION.train_jobs,
+    config_file: Annotated[Path | None, CONFIG] = None,
+    sets: Annotated[list[str] | None, SETS] = None,
 ) -> None:
     """The paper's comparisons (Table 2, Table 3) on a synthetic benchmark with held-out drives.
 
@@ -68,7 +73,8 @@ def reproduce(
     same network without the depth loss, and the paper's three: RGB+flow and
     RGB+RGB(prev) end-to-end BEV, RGB+flow front view + IPM; then scores all on
     the same held-out frames. Scale it to the paper's settings on a GPU
-    with --preset paper --size 1242x375 and more drives.
+    with --preset paper --size 1242x375 and more drives. --config and --set change
+    every run's training configuration (not its preset, variant or split).
     """
     config = dataclasses.replace(
         REPRODUCTION,
@@ -81,8 +87,14 @@ def reproduce(
         epochs=epochs if epochs is not None else (REPRODUCTION.epochs if preset == "tiny" else None),
         device=device,
         train_jobs=train_jobs,
+        train_settings=_train_settings(config_file, sets),
     )
     _run(out_dir, config, "reproduce")
+
+
+def _train_settings(config_file: Path | None, sets: list[str] | None) -> dict:
+    """The --config file and --set overrides as one layer over each run's preset."""
+    return merged({} if config_file is None else read_config_file(config_file), parse_sets(sets or []))
 
 
 def fp32_note(device: str) -> str | None:

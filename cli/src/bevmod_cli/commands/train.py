@@ -9,15 +9,18 @@ from typing import Annotated
 import typer
 
 import bevmod_train
+from bevmod_cli.options import CONFIG, DEVICE, LOADER_WORKERS, PRECISION, SETS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_core.errors import ConfigError
-from bevmod_train import PRESETS, RECOMMENDED, VARIANTS, load_run_config, preset
+from bevmod_train import PRESETS, RECOMMENDED, VARIANTS, configure, load_run_config, parse_sets, read_config_file
 
 
 def train(
     labels_mcap: Annotated[Path, typer.Argument(help="The labels MCAP written by `bevmod label`.")],
     flow_cache: Annotated[Path, typer.Argument(help="Its flow cache written by `bevmod flow`.")],
     out_dir: Annotated[Path | None, typer.Option("--out", help="The run folder to write.")] = None,
+    config_file: Annotated[Path | None, CONFIG] = None,
+    sets: Annotated[list[str] | None, SETS] = None,
     preset_name: Annotated[
         str | None, typer.Option("--preset", help=f"{' or '.join(PRESETS)} (default paper: the paper's settings).")
     ] = None,
@@ -54,10 +57,7 @@ def train(
     patience: Annotated[
         int | None, typer.Option("--patience", help="Stop after this many epochs without a better validation IoU.")
     ] = None,
-    precision: Annotated[
-        str | None,
-        typer.Option("--precision", help="auto (default: bf16 where the hardware has it), fp32 or bf16."),
-    ] = None,
+    precision: Annotated[str | None, PRECISION] = None,
     flip_average: Annotated[
         str | None,
         typer.Option(
@@ -73,12 +73,13 @@ def train(
         Path | None, typer.Option("--resume", help="Continue this run folder exactly, with its own configuration.")
     ] = None,
     seed: Annotated[int | None, typer.Option("--seed", help="Random seed (default 0).")] = None,
-    device: Annotated[str | None, typer.Option("--device", help="auto (default), cpu or cuda.")] = None,
-    workers: Annotated[
-        int | None, typer.Option("--workers", help="Data-loader processes per training process.")
-    ] = None,
+    device: Annotated[str | None, DEVICE] = None,
+    workers: Annotated[int | None, LOADER_WORKERS] = None,
 ) -> None:
     """Train a model on the labels and their flow; writes checkpoints, metrics and curves into the run folder.
+
+    The configuration is the preset's, then the --config file's fields, then --set, then the options here; the run
+    folder keeps the result as config.toml.
 
     Several GPUs: torchrun --nproc-per-node N -m bevmod_cli train LABELS FLOW --out run/
     """
@@ -101,34 +102,35 @@ def train(
         "pretrained": None if pretrained is None else str(pretrained),
     }
     speed = {k: v for k, v in {"device": device, "workers": workers}.items() if v is not None}
+    options = {k: v for k, v in changes.items() if v is not None}
     if resume is not None:
-        given = [f"--{k.replace('_', '-')}" for k, v in changes.items() if v is not None]
+        given = [f"--{k.replace('_', '-')}" for k in options] + ["--config"] * (config_file is not None)
+        given += ["--set"] * bool(sets)
         if given or out_dir not in (None, resume):
             raise ConfigError(f"--resume continues the run's own configuration; drop {', '.join(given) or '--out'}")
         config, run_dir = load_run_config(resume).with_changes(**speed), resume
     elif out_dir is None:
         raise ConfigError("give the run folder with --out (or --resume a run)")
     else:
-        chosen = {k: v for k, v in changes.items() if v is not None and k not in ("preset", "variant")}
-        config, run_dir = preset(preset_name or "paper", variant or RECOMMENDED, **chosen, **speed), out_dir
+        file_layer = {} if config_file is None else read_config_file(config_file)
+        config, run_dir = configure(file_layer, parse_sets(sets or []), options, speed), out_dir
 
     main_process = os.environ.get("RANK", "0") == "0"  # under torchrun, rank 0 speaks for the run
     with RichProgress() as bars:
         progress = bars if main_process else None
-        summary = bevmod_train.train(labels_mcap, flow_cache, run_dir, config, progress, resume=resume is not None)
+        result = bevmod_train.train(labels_mcap, flow_cache, run_dir, config, progress, resume=resume is not None)
     if not main_process:
         return
-    best, last = summary["best"], summary["last"]
-    result = f"{summary['status']}: {run_dir} after {summary['epochs_done']}/{config.epochs} epochs"
-    if last is not None:
-        result += (
-            f"; validation moving IoU {_iou(last['val_moving_iou_at_threshold'])} at threshold "
-            f"{last['val_threshold']:g}{' flip-averaged' if last.get('val_flip_average') else ''} (last.pt), "
-            f"best {_iou(best['val_moving_iou_at_threshold'])} at epoch "
-            f"{best['epoch']} (best.pt); initialised {summary['initialisation']}"
+    best, last = result.best, result.last
+    line = f"{result.status}: {run_dir} after {result.epochs_done}/{config.epochs} epochs"
+    if best is not None and last is not None:
+        line += (
+            f"; validation moving IoU {_iou(last.moving_iou)} at threshold {last.threshold:g}"
+            f"{' flip-averaged' if last.flip_average else ''} (last.pt), best {_iou(best.moving_iou)} at epoch "
+            f"{best.epoch} (best.pt); initialised {result.initialisation}"
         )
-    out.print(result, highlight=False)
-    if summary["status"].startswith("stopped"):  # a non-finite loss: the run did not finish its work
+    out.print(line, highlight=False)
+    if result.failed:  # a non-finite loss: the run did not finish its work
         raise typer.Exit(1)
 
 

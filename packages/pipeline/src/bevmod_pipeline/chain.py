@@ -30,12 +30,13 @@ from bevmod_model.runtime import choose_device
 from bevmod_synth import GROUND_TRUTH, SynthConfig, generate
 from bevmod_synth.config import CAMERA_VELODYNE_FOV, DATE
 from bevmod_synth.generate import drive_name
-from bevmod_train import VARIANTS, preset, train
+from bevmod_train import VARIANTS, configure, train
 from bevmod_train.progress import show_status
 
 CHAIN_FILE = "chain.json"
 
 
+CHAIN_OWNED = ("preset", "variant", "split_file", "val_drives")  # training fields the chain sets for every run
 TEST_SEED_OFFSET = 1000  # the test drives' seed is the chain's plus this: scenes no training or choice saw
 
 
@@ -66,11 +67,14 @@ class ChainConfig:
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
     # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
     # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time.
-    # Two runs on one core each train about 1.4x the samples per minute of one run on two (bench_side_by_side.py),
+    # Runs side by side train more samples per minute than one run on every core (benchmarks/bench_side_by_side.py),
     # but the runs are another draw: torch's results change in their last bits with the number of threads, and the
     # weights with them. 1 keeps each run on every core.
     train_jobs: int = 1
     speed_iterations: int = 10  # timed runs per batch size for the fps figures
+    # Training configuration fields over every run's preset (`bevmod_train.configure` layers: {"lr": 2e-3,
+    # "model": {"encoder_width": 32}}); the chain names each run's preset, variant and split itself.
+    train_settings: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "variants", tuple(self.variants))
@@ -82,6 +86,12 @@ class ChainConfig:
             )
         if self.train_jobs < 0:
             raise ConfigError(f"train_jobs must be >= 0 (0: one per CPU core), got {self.train_jobs}")
+        owned = sorted(set(self.train_settings) & set(CHAIN_OWNED))
+        if owned:
+            raise ConfigError(
+                f"the chain sets {', '.join(owned)} of each run itself",
+                hint="--preset and the chain's own options choose them; drop them from --config / --set",
+            )
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown or not self.variants:
             raise ConfigError(f"unknown or no variants {unknown}", hint=f"variants: {', '.join(VARIANTS)}")
@@ -102,16 +112,12 @@ class ChainConfig:
         return tuple(drive_name(n) for n in range(self.drives + 1, self.drives + self.test_drives + 1))
 
 
-# Many short drives rather than few long ones: scenes, not frames, are what the models lack (README, "The recipe").
-# More drives for fewer epochs than the recipe measured before (the demo 288 training drives x 4 epochs instead of
-# 72 x 16, the reproduction 600 x 5 instead of 150 x 14): a drive costs about a second to make, label and flow, a
-# training step costs the same per sample whether it saw it before or not, and on held-out drives the same training
-# minutes spread over more scenes scored better (benchmarks/recipe_scenes.py). Sized to the minutes they promise on
-# 2 CPU cores: under 15 for the demo, under 60 for the reproduction (13.7 and 58.9 in fp32 on AVX2 at e4f6b85).
-# The demo scores 32 test drives: a model's moving IoU on groups of 8 of them ranged from 8 to 30 %. Both validate on
-# more drives than they once did (the demo 32, not 8; the reproduction 48, not 12): the thresholds the fewer drives
-# chose were too low for other drives (README, "The validation drives"), costing about a point of moving IoU.
-# Both train one run per core (README, "Results"): about 1.4x the samples per minute of one run on every core.
+# Many short drives rather than few long ones: scenes, not frames, are what the models lack. A drive costs about a
+# second to make, label and flow, and a training step costs the same per sample whether it saw it before or not, so
+# the training minutes go to more scenes seen fewer times (docs/experiments.md, "Scenes or epochs"). Sized to the
+# minutes they promise on 2 CPU cores: under 15 for the demo, under 60 for the reproduction. Both validate on enough
+# drives that the decision threshold chosen there holds on others (docs/experiments.md, "The validation drives"), and
+# train one run per core (more samples per minute than one run on every core).
 DEMO = ChainConfig(drives=320, val_drives=32, test_drives=32, frames=8, epochs=4, train_jobs=0)
 REPRODUCTION = ChainConfig(
     drives=648,
@@ -120,9 +126,7 @@ REPRODUCTION = ChainConfig(
     frames=8,
     seed=2021,
     variants=("depth", "lift", "flow", "rgb_prev", "front"),  # recommended, its depth ablation, the paper's three
-    # Every run's best epoch was its last at 4 (README, "What limits it"); the faster training step of channels-last
-    # maps in fp32 makes room for a fifth within the hour on 2 AVX2 cores (58.9 minutes at e4f6b85).
-    epochs=5,
+    epochs=5,  # every run's best epoch is its last: as many as the hour holds on 2 CPU cores
     train_jobs=0,
 )
 
@@ -217,8 +221,11 @@ def _claim(out_dir: Path, config: ChainConfig) -> None:
     if path.is_file():
         found = json.loads(path.read_text())
         wanted = json.loads(json.dumps(config.to_dict()))
+        defaults = json.loads(json.dumps(ChainConfig().to_dict()))  # for fields newer than the folder
         changed = sorted(
-            k for k in found.keys() | wanted.keys() if k not in SPEED_ONLY and found.get(k) != wanted.get(k)
+            k
+            for k in found.keys() | wanted.keys()
+            if k not in SPEED_ONLY and found.get(k, defaults.get(k)) != wanted.get(k)
         )
         if changed:
             raise StaleArtifactError(
@@ -283,16 +290,16 @@ def _train_job(labels: Path, flow: Path, split: Path, out_dir: Path, config: Cha
     for name in ("epochs", "batch_size", "patience"):
         if getattr(config, name) is not None:
             overrides[name] = getattr(config, name)
-    train_config = preset(config.preset, variant, **overrides)
+    train_config = configure({"preset": config.preset, "variant": variant}, overrides, config.train_settings)
     resume = (run_dir / "state.pt").is_file()
     if run_dir.exists() and not resume:
         shutil.rmtree(run_dir)  # stopped before its first epoch ended: nothing to keep
-    summary = train(labels, flow, run_dir, train_config, _RunProgress(progress, variant), resume=resume)
-    best = summary["best"] or {}
-    iou = best.get("val_moving_iou_at_threshold")
-    return (f"train {variant}: {summary['status']}, {summary['epochs_done']} epochs"
-            + ("" if iou is None else f", best validation moving IoU {100 * iou:.1f} % (epoch {best['epoch']}"
-               + (", flip-averaged" if best.get("val_flip_average") else "") + ")")
+    result = train(labels, flow, run_dir, train_config, _RunProgress(progress, variant), resume=resume)
+    best = result.best
+    return (f"train {variant}: {result.status}, {result.epochs_done} epochs"
+            + ("" if best is None or best.moving_iou is None else f", best validation moving IoU "
+               f"{100 * best.moving_iou:.1f} % (epoch {best.epoch}" + (", flip-averaged" if best.flip_average else "")
+               + ")")
             + f", in {run_dir}")  # fmt: skip
 
 
@@ -315,6 +322,13 @@ seed; the report scores these only): {test}.
 """
 
 
+def _span(drives: tuple[str, ...]) -> str:
+    """A run of consecutive drive names as its first and last (the chain numbers its drives without gaps)."""
+    if len(drives) == 1:
+        return f"`{drives[0]}`"
+    return f"{len(drives)} drives, `{drives[0]}` to `{drives[-1]}`"
+
+
 def _write_index(out_dir: Path, config: ChainConfig, runs: dict[str, Path]) -> None:
     rows = "".join(
         f"| `runs/{v}/` | training run of variant `{v}`: `best.pt`, `last.pt`, `metrics.csv`, `curves.png`, `log.txt` "
@@ -322,7 +336,7 @@ def _write_index(out_dir: Path, config: ChainConfig, runs: dict[str, Path]) -> N
         for v in runs
     )
     command = "bevmod demo" if config == DEMO else "bevmod reproduce" if config == REPRODUCTION else "bevmod_pipeline"
-    text = INDEX.format(command=command, runs=rows, train=", ".join(config.train),
-                        validation=", ".join(config.validation), test=", ".join(config.test))  # fmt: skip
+    text = INDEX.format(command=command, runs=rows, train=_span(config.train), validation=_span(config.validation),
+                        test=_span(config.test))  # fmt: skip
     with atomic_path(out_dir / "INDEX.md") as tmp:
         tmp.write_text(text)

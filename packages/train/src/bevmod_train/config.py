@@ -28,6 +28,7 @@ from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti import OBJECT_TYPES
 from bevmod_model import ModelConfig
+from bevmod_model.runtime import DEVICES, PRECISIONS
 from bevmod_train.loss import ENET_C
 
 # name -> (motion input, head, view transform) of the model package's ModelConfig
@@ -43,11 +44,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
 DEPTH_SUPERVISED = ("depth",)  # variants whose depth head trains against projected LiDAR returns
 LIFTED = ("lift", "depth")  # variants whose view transform is the lift-splat
 RECOMMENDED = "depth"
-PRECISIONS = ("auto", "fp32", "bf16")
 CLASS_SETS = ("vehicles", "all")
 OPTIMIZERS = ("ranger", "adamw")
 SCHEDULES = ("flat_cos", "cosine", "constant")
-DEVICES = ("auto", "cpu", "cuda")
 FLIP_AVERAGE = ("auto", "off")
 
 

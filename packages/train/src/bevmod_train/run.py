@@ -3,6 +3,7 @@
 The run folder::
 
     run.json       the configuration, inputs (paths and artifact ids), split, loss weights, initialisation, provenance
+    config.toml    the resolved configuration: `bevmod train --config run/config.toml` repeats the run
     log.txt        the run's log
     last.pt        model checkpoint after the latest epoch (bevmod_model format: loads with load_checkpoint)
     best.pt        model checkpoint of the epoch with the best validation moving IoU
@@ -54,7 +55,9 @@ from bevmod_train.loop import Parts, fit
 from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
 from bevmod_train.records import RunLog, drives_in_words, write_curves, write_metrics
+from bevmod_train.result import EpochScore, TrainingResult
 from bevmod_train.sampler import EpochSampler
+from bevmod_train.settings import CONFIG_FILE, write_config_file
 from bevmod_train.state import load_state, restore_random_states
 
 
@@ -65,11 +68,11 @@ def train(
     config: TrainConfig,
     progress: Progress | None = None,
     resume: bool = False,
-) -> dict[str, Any]:
+) -> TrainingResult:
     """Train ``config`` on the labels and flow cache into ``out_dir``; with ``resume``, continue the run there.
 
     Launched by ``torchrun`` it trains with DDP, one process per device, rank 0
-    writing the run. Returns the summary (also the last line of ``log.txt``).
+    writing the run. Returns how it ended (also the last line of ``log.txt``).
     """
     processes = distributed.start(config.device)
     try:
@@ -92,7 +95,7 @@ def _train(
     progress: Progress,
     resume: bool,
     processes: distributed.Processes,
-) -> dict[str, Any]:
+) -> TrainingResult:
     check_pair(labels, flow)
     check_front_view_classes(labels, config)
     inputs = _inputs(labels, flow, config)
@@ -114,7 +117,7 @@ def _run(
     inputs: dict[str, Any],
     stored: dict[str, Any] | None,
     has_state: bool,
-) -> dict[str, Any]:
+) -> TrainingResult:
     """The run itself, its folder locked and checked: continued from state.pt, or started (again) from epoch 0."""
     train_set, val_set, split = _datasets(labels, flow, config, progress)
     fractions = tuple(stored["loss_weights_from"]) if stored else train_set.prepared.positive_fractions()
@@ -162,28 +165,31 @@ def _run(
             (run_dir / name).unlink(missing_ok=True)
         with atomic_path(run_dir / "run.json") as tmp:
             tmp.write_text(json.dumps(run, indent=2))
+        with atomic_path(run_dir / CONFIG_FILE) as tmp:
+            write_config_file(config, tmp)
         if stored is not None:
             log(f"restarted {run_dir} from epoch 0: the run had stopped before the training state of its first epoch")
         _log_setup(log, run, config, labels, processes)
 
     status = fit(parts, start_epoch)
-    summary = {
-        "status": status,
-        "run": str(run_dir),
-        "epochs_done": parts.history[-1]["epoch"] if parts.history else 0,
-        "best": parts.best,
-        "last": parts.history[-1] if parts.history else None,
-        "samples": run["samples"],
-        "split": split,
-        "initialisation": run["initialisation"],
-        "processes": processes.world,
-        "device": str(processes.device),
-    }
+    result = TrainingResult(
+        status=status,
+        run=run_dir,
+        epochs_done=parts.history[-1]["epoch"] if parts.history else 0,
+        best=EpochScore.of(parts.history[parts.best["epoch"] - 1]) if parts.best["epoch"] else None,
+        last=EpochScore.of(parts.history[-1]) if parts.history else None,
+        samples=run["samples"],
+        split=split,
+        initialisation=run["initialisation"],
+        processes=processes.world,
+        device=str(processes.device),
+    )
     if processes.is_main and parts.history:
         write_metrics(run_dir, parts.history)
         write_curves(run_dir, parts.history)
+        summary = result.to_dict()
         log(f"summary: {json.dumps({**summary, 'split': {part: _drives(d) for part, d in split.items()}})}")
-    return summary
+    return result
 
 
 def _inputs(labels: LabelsReader, flow: FlowCacheReader, config: TrainConfig) -> dict[str, Any]:
