@@ -11,8 +11,8 @@ from rich.markup import escape
 from bevmod_cli.commands import chain, export, flow, info, label, predict, synth, train
 from bevmod_cli.commands import eval as eval_command
 from bevmod_cli.ui import err, out
-from bevmod_core import __version__
 from bevmod_core.errors import BevmodError
+from bevmod_core.provenance import versions
 
 app = typer.Typer(
     name="bevmod",
@@ -38,7 +38,13 @@ def _root(
     version: Annotated[bool, typer.Option("--version", help="Print the version and exit.", is_eager=True)] = False,
 ) -> None:
     if version:
-        out.print(f"bevmod {__version__}")
+        found = versions()
+        parts = sorted(
+            (name, v) for name, v in found.items() if name.startswith("bevmod-") and v != found.get("bevmod")
+        )
+        out.print(f"bevmod {found.get('bevmod', 'unknown')}", highlight=False)
+        for name, v in parts:  # a package installed at another version than the command: say which
+            out.print(f"  {name} {v}", highlight=False)
         raise typer.Exit()
 
 
