@@ -12,11 +12,13 @@ import pytest
 
 from bevmod_core.errors import InputError, StaleArtifactError
 from bevmod_core.flowcache import (
+    INDEX_CHECKSUM,
     LAYOUT,
     FlowCacheReader,
     FlowCacheWriter,
     all_finite,
     flow_provenance,
+    index_checksum,
     to_float16,
     to_float32,
 )
@@ -162,13 +164,13 @@ def test_non_finite_values_are_refused_even_with_a_matching_crc(tmp_path):
         f[DRIVE]["flow"][2] = field  # written through h5py: the CRC no longer matches
     with FlowCacheReader(path) as cache, pytest.raises(InputError, match="frame 3: its bytes do not match"):
         cache.flow(DRIVE, 3)
-    with h5py.File(path, "a") as f:  # and with the CRC made to match: the values themselves are refused
-        f[DRIVE]["crc32"][2] = zlib.crc32(f[DRIVE]["flow"].id.read_direct_chunk((2, 0, 0, 0))[1])
+    # and with the CRC made to match (and the index checksum over the CRCs): the values themselves are refused
     for bad in (np.nan, np.inf, -np.inf):
         with h5py.File(path, "a") as f:
             field[3, 4, 1] = bad
             f[DRIVE]["flow"][2] = field
             f[DRIVE]["crc32"][2] = zlib.crc32(f[DRIVE]["flow"].id.read_direct_chunk((2, 0, 0, 0))[1])
+            f.attrs[INDEX_CHECKSUM] = np.uint32(index_checksum(f))
         with FlowCacheReader(path) as cache, pytest.raises(InputError) as caught:
             cache.flow(DRIVE, 3)
         assert caught.value.one_line().startswith(f"{path}: damaged flow field of drive {DRIVE} frame 3: it holds NaN")

@@ -22,6 +22,10 @@ class BevmodError(Exception):
         text = f"{self.path}: {self.message}" if self.path else self.message
         return f"{text} ({self.hint})" if self.hint else text
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # Pickled whole (a worker process sends its error to the parent): the same message, path and hint there.
+        return (type(self), (self.message, self.path, self.hint))
+
 
 class InputError(BevmodError):
     """A file or folder is missing, unreadable or not what was expected."""
@@ -37,3 +41,7 @@ class ConfigError(BevmodError):
 
 class StaleArtifactError(BevmodError):
     """An artifact was made from other inputs or another configuration than the one given."""
+
+
+class DamagedArtifactError(InputError):
+    """An artifact's bytes are not those it was written with (a checksum, a CRC or its own structure says so)."""

@@ -12,13 +12,17 @@ layout (described for users in ``data_cards/bevmod-flow-cache.md``)::
     /<drive>/crc32     uint32 (N,): zlib CRC-32 of row i's stored bytes, recorded when it was written
     /<drive>/done      bool (N,): the completion record, set only after the row's field is flushed
              attrs:    image_width, image_height (the source frames; H, W = round(scale * size))
+    / attr index_crc32 CRC-32 of everything but the fields (`index_checksum`), recorded when the file is closed
 
 A writer commits rows by flushing their fields first and then setting
 ``crc32`` and ``done``, so a reader never takes an unflushed field as
-computed; the reader checks every field against its CRC and refuses
-non-finite values, so a damaged cache is never read silently. A file that
-another process may still be writing is not opened here: the stage writes
-into files under temporary names and renames them when closed.
+computed. The reader checks the index (attributes, frames, CRCs, completion
+records) against ``index_crc32`` when it opens the file and every field
+against its CRC when it reads it, and refuses non-finite values; the HDF5
+1.10 format checksums HDF5's own metadata. So a damaged cache is never read
+silently. A file that another process may still be writing is not opened
+here: the stage writes into files under temporary names and renames them
+when closed.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import h5py
 import numpy as np
 
 from bevmod_core import __version__
-from bevmod_core.errors import InputError, StaleArtifactError
+from bevmod_core.errors import BevmodError, DamagedArtifactError, InputError, StaleArtifactError
 from bevmod_core.provenance import make_provenance
 
 LAYOUT = "bevmod.flow_cache/2"
@@ -47,6 +51,30 @@ FLOW_DTYPE = np.float16
 # Unfiltered chunks are also what the CRC covers and what the reader reads directly.
 CHUNK_FILTERS: dict[str, Any] = {}
 RECOMPUTE = "recompute it with `bevmod flow LABELS_MCAP --out FILE --force`"
+INDEX_CHECKSUM = "index_crc32"
+
+
+def index_checksum(file: h5py.File) -> int:
+    """CRC-32 of what a reader takes from a cache besides the fields: every attribute (but this checksum), each
+    drive's rows, CRCs and completion records, and its flow dataset's shape, type and chunks."""
+    crc = 0
+
+    def add(*values: Any) -> None:
+        nonlocal crc
+        for value in values:
+            data = value.encode() if isinstance(value, str) else np.asarray(value).tobytes()
+            crc = zlib.crc32(data, zlib.crc32(str(len(data)).encode(), crc))
+
+    for owner in (file, *(file[name] for name in sorted(file))):
+        add(owner.name)
+        for key in sorted(owner.attrs):
+            if key != INDEX_CHECKSUM:
+                add(key, owner.attrs[key])
+        if isinstance(owner, h5py.Group) and owner.name != "/":
+            flow = owner["flow"]
+            add(str(flow.shape), flow.dtype.str, str(flow.chunks), owner["frame"][:], owner["crc32"][:])
+            add(owner["done"][:])
+    return crc
 
 
 def flow_provenance(
@@ -145,7 +173,9 @@ class FlowCacheWriter:
         self._sink = _DiskSink(self.path)
         self._reported = False
         try:
-            self._file = h5py.File(self._sink, "w")
+            # HDF5 1.10's format checksums its metadata (superblock, object headers, chunk indexes): damage there
+            # is an error on open, where the 1.8 format left HDF5 to read garbage and, at times, crash.
+            self._file = h5py.File(self._sink, "w", libver=("v110", "v110"))
         except BaseException:
             self._sink.close()
             raise
@@ -223,8 +253,11 @@ class FlowCacheWriter:
         self._check()
 
     def close(self) -> None:
-        """Close the file; a write that failed (even one HDF5 made while closing) is raised here."""
+        """Record the index checksum and close the file; a write that failed (even one HDF5 made while closing) is
+        raised here."""
         try:
+            if self._sink.error is None:
+                self._file.attrs[INDEX_CHECKSUM] = np.uint32(index_checksum(self._file))
             self._file.close()
         finally:
             self._sink.close()
@@ -270,9 +303,14 @@ class FlowCacheReader:
             raise InputError(f"not a readable HDF5 file ({_one_line(exc)})", self.path) from None
         try:
             self._read_index()
+        except BevmodError:
+            self._file.close()
+            raise
         except (KeyError, OSError, ValueError, TypeError, RuntimeError) as exc:
             self._file.close()
-            raise InputError(f"not a complete bevmod flow cache ({_one_line(exc)})", self.path) from None
+            raise InputError(
+                f"not a complete bevmod flow cache ({_one_line(exc)})", self.path, hint=RECOMPUTE
+            ) from None
         except BaseException:
             self._file.close()
             raise
@@ -302,6 +340,14 @@ class FlowCacheReader:
                 raise ValueError(f"drive {drive}: the flow chunks are filtered, this layout stores them unfiltered")
             self._flow[drive], self._crc[drive] = flow, crc
             self._rows.update({(drive, int(frame)): row for row, frame in enumerate(frames) if done[row]})
+        # Files written before the checksum was recorded have none; a damaged one is refused here.
+        recorded = attrs.get(INDEX_CHECKSUM)
+        if recorded is not None and int(recorded) != index_checksum(self._file):
+            raise DamagedArtifactError(
+                "damaged: its attributes, frames or checksums do not match the checksum recorded when it was written",
+                self.path,
+                hint=RECOMPUTE,
+            )
 
     def frames(self) -> list[tuple[str, int]]:
         """Every (drive, frame) whose field is complete, sorted."""
@@ -350,7 +396,9 @@ class FlowCacheReader:
             raise self._damaged(drive, frame, f"it cannot be read ({_one_line(exc)})") from None
 
     def _damaged(self, drive: str, frame: int, why: str) -> InputError:
-        return InputError(f"damaged flow field of drive {drive} frame {frame}: {why}", self.path, hint=RECOMPUTE)
+        return DamagedArtifactError(
+            f"damaged flow field of drive {drive} frame {frame}: {why}", self.path, hint=RECOMPUTE
+        )
 
     def _row(self, drive: str, frame: int) -> int:
         try:

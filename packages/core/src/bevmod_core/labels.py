@@ -1,6 +1,6 @@
 """The labels MCAP (written by ``bevmod label``): its layout, and `LabelsReader` for random access.
 
-Layout (DESIGN.md, "The labels MCAP"): one channel per topic *and drive*
+Layout (docs/design.md, "The labels MCAP"): one channel per topic *and drive*
 (channel metadata ``{"drive": <name>}``), every message of a frame logged at
 the frame's camera timestamp, zstd chunks, and the metadata record
 ``bevmod.dataset`` holding the grid, the label configuration, provenance,
@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -24,9 +25,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from bevmod_core.errors import InputError
+from bevmod_core.errors import DamagedArtifactError, InputError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.tracklets import OBJECT_TYPES
+from bevmod_core.mcapcheck import check_summary, decompress, metadata_json
 
 TOPIC_IMAGE = "/camera/image_02"
 TOPIC_CALIBRATION = "/camera/calibration"
@@ -140,6 +142,8 @@ class _ChunkPlace:
 
 
 _MESSAGE_OPCODE, _CHUNK_OPCODE, _MESSAGE_INDEX_OPCODE = 0x05, 0x06, 0x07
+_EVERY_FRAME = (TOPIC_TF, TOPIC_BEV, TOPIC_FRONT_VIEW)  # topics with a message for every frame (images may lack one)
+REMAKE = "the file is damaged: make it again with `bevmod label KITTI_ROOT --out FILE`"
 
 
 class LabelsReader:
@@ -267,13 +271,14 @@ class LabelsReader:
 
         try:
             with open(self.path, "rb") as f:
+                check_summary(f, self.path, REMAKE)
                 reader = SeekingReader(f)
                 summary = reader.get_summary()
                 metadata = {m.name: m.metadata for m in reader.iter_metadata()}
         except FileNotFoundError:
             raise InputError("labels file does not exist", self.path) from None
-        except (McapError, ValueError, EOFError, struct.error) as exc:
-            raise InputError(f"not a readable MCAP file ({exc})", self.path) from None
+        except (McapError, ValueError, EOFError, struct.error, UnicodeDecodeError) as exc:
+            raise InputError(f"not a readable MCAP file ({exc})", self.path, hint=REMAKE) from None
         if summary is None or not summary.chunk_indexes:
             raise InputError("MCAP has no summary or chunk index (was it written completely?)", self.path)
         if DATASET_METADATA not in metadata:
@@ -282,9 +287,14 @@ class LabelsReader:
                 self.path,
                 hint="make one with `bevmod label`",
             )
-        self.dataset: dict[str, Any] = json.loads(metadata[DATASET_METADATA]["json"])
-        self.artifact_id: str = self.dataset["provenance"]["artifact_id"]
-        self.grid = BEVGrid.from_dict(self.dataset["grid"])
+        self.dataset: dict[str, Any] = metadata_json(metadata[DATASET_METADATA], DATASET_METADATA, self.path, REMAKE)
+        try:
+            self.artifact_id: str = self.dataset["provenance"]["artifact_id"]
+            self.grid = BEVGrid.from_dict(self.dataset["grid"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DamagedArtifactError(
+                f"damaged: the '{DATASET_METADATA}' metadata lacks its grid or provenance ({exc})", self.path, REMAKE
+            ) from None
         self._fd = os.open(self.path, os.O_RDONLY)
 
         channel_of = {
@@ -292,31 +302,51 @@ class LabelsReader:
             for cid, ch in summary.channels.items()
             if ch.topic in (TOPIC_IMAGE, TOPIC_BEV, TOPIC_FRONT_VIEW, TOPIC_RECORDS, TOPIC_TF, TOPIC_DEPTH)
         }
+        self._channel_ids = {key: cid for cid, key in channel_of.items()}
         self._chunks = [
             _ChunkPlace(ci.chunk_start_offset, ci.chunk_length, ci.compression, ci.uncompressed_size)
             for ci in summary.chunk_indexes
         ]
         # (drive, topic) -> {log_time: (chunk number, offset of the message in the chunk's records)}
         places: dict[tuple[str, str], dict[int, tuple[int, int]]] = {key: {} for key in channel_of.values()}
+        counts = dict.fromkeys(channel_of, 0)
         for number, ci in enumerate(summary.chunk_indexes):
-            wanted = [off for cid, off in ci.message_index_offsets.items() if cid in channel_of]
+            wanted = {cid: off for cid, off in ci.message_index_offsets.items() if cid in channel_of}
             if not wanted:
                 continue
             begin = ci.chunk_start_offset + ci.chunk_length
             block = self._read(begin, ci.message_index_length)
-            for channel_id, entries in _message_indexes(block):
-                if channel_id in channel_of:
-                    target = places[channel_of[channel_id]]
-                    for log_time, offset in entries:
-                        target[int(log_time)] = (number, int(offset))
+            for channel_id, offset in wanted.items():
+                entries = self._message_index(block, offset - begin, channel_id, number)
+                times, offsets = entries[:, 0], entries[:, 1]
+                if len(entries) and (
+                    times.min() < ci.message_start_time
+                    or times.max() > ci.message_end_time
+                    or offsets.max() >= ci.uncompressed_size
+                ):
+                    raise self._damaged(f"the message index of chunk {number} points outside the chunk", number)
+                target = places[channel_of[channel_id]]
+                for log_time, at in entries:
+                    target[int(log_time)] = (number, int(at))
+                counts[channel_id] += len(entries)
+        # The message indexes carry no checksum: each channel must list as many distinct times as the statistics
+        # (in the summary, which its CRC covers) count messages, and every topic's times must be frames' times.
+        stats = summary.statistics.channel_message_counts if summary.statistics is not None else {}
+        for channel_id, key in channel_of.items():
+            if channel_id in stats and not stats[channel_id] == counts[channel_id] == len(places[key]):
+                raise self._damaged(f"the message index of {key[1]} of drive {key[0]} does not match the statistics")
         self._places = places
         # A drive's frames are its record messages in time order (timestamps strictly increase within a drive).
         self._timestamps = {
             drive: sorted(entries) for (drive, topic), entries in places.items() if topic == TOPIC_RECORDS
         }
+        for (drive, topic), entries in places.items():
+            frame_times = set(self._timestamps.get(drive, ()))
+            if (topic in _EVERY_FRAME and set(entries) != frame_times) or not set(entries) <= frame_times:
+                raise self._damaged(f"the message index of {topic} of drive {drive} lists times no frame has")
         keys: list[FrameKey] = []
         for drive in sorted(self._timestamps):
-            expected = self.dataset["drives"].get(drive, {}).get("frames")
+            expected = self.dataset.get("drives", {}).get(drive, {}).get("frames")
             if expected != len(self._timestamps[drive]):
                 raise InputError(
                     f"drive {drive} has {len(self._timestamps[drive])} records, metadata says {expected}", self.path
@@ -325,6 +355,24 @@ class LabelsReader:
             keys.extend(FrameKey(drive, i, t, t in images) for i, t in enumerate(self._timestamps[drive]))
         self.frames: list[FrameKey] = keys
         self._keys = {(k.drive, k.frame): k for k in keys}
+
+    def _message_index(self, block: bytes, at: int, channel_id: int, chunk: int) -> np.ndarray:
+        """The (n, 2) uint64 [log_time, offset] entries of the MessageIndex record at ``at`` in ``block``."""
+        if not 0 <= at <= len(block) - 15 or block[at] != _MESSAGE_INDEX_OPCODE:
+            raise self._damaged(f"the message index of chunk {chunk} is not where the chunk index says", chunk)
+        length, found, entries_len = struct.unpack_from("<QHI", block, at + 1)
+        if found != channel_id or length != 6 + entries_len or entries_len % 16 or at + 9 + length > len(block):
+            raise self._damaged(f"the message index of chunk {chunk} is malformed", chunk)
+        return np.frombuffer(block, dtype="<u8", count=entries_len // 8, offset=at + 15).reshape(-1, 2)
+
+    def _damaged(self, what: str, chunk: int | None = None, frame: tuple[str, int] | None = None) -> InputError:
+        where = ""
+        if chunk is not None:
+            place = self._chunks[chunk]
+            where = f" (chunk {chunk}, bytes {place.start}-{place.start + place.length})"
+        if frame is not None:
+            where += f", reading drive {frame[0]} frame {frame[1]}"
+        return DamagedArtifactError(f"damaged: {what}{where}", self.path, hint=REMAKE)
 
     def _key(self, drive: str, frame: int) -> FrameKey:
         try:
@@ -348,58 +396,46 @@ class LabelsReader:
             number, offset = self._places[(drive, topic)][key.timestamp_ns]
         except KeyError:
             raise InputError(f"no {topic} message for {drive} frame {frame}", self.path) from None
-        records = self._chunk_records(number)
-        opcode = records[offset]
-        (length,) = struct.unpack_from("<Q", records, offset + 1)
-        if opcode != _MESSAGE_OPCODE:
-            raise InputError(f"message index points at record opcode {opcode:#x}, not a message", self.path)
-        body = offset + 9
-        return records[body + 22 : body + length]  # channel id 2, sequence 4, log time 8, publish time 8
+        records = self._chunk_records(number, (drive, frame))
+        # The index has no checksum of its own: the message it points at must be the one it says.
+        if offset + 31 <= len(records) and records[offset] == _MESSAGE_OPCODE:
+            length, channel_id, _, log_time = struct.unpack_from("<QHIQ", records, offset + 1)
+            if (
+                channel_id == self._channel_ids[(drive, topic)]
+                and log_time == key.timestamp_ns
+                and 22 <= length <= len(records) - offset - 9
+            ):
+                body = offset + 9
+                return records[body + 22 : body + length]  # channel id 2, sequence 4, log time 8, publish time 8
+        raise self._damaged(f"the message index of chunk {number} points at no {topic} message", number, (drive, frame))
 
-    def _chunk_records(self, number: int) -> bytes:
+    def _chunk_records(self, number: int, frame: tuple[str, int]) -> bytes:
+        """The uncompressed records of chunk ``number``, checked against the chunk's CRC."""
         cached = self._cache.get(number)
         if cached is not None:
             self._cache.move_to_end(number)
             return cached
         place = self._chunks[number]
         raw = self._read(place.start, place.length)
-        if raw[0] != _CHUNK_OPCODE:
-            raise InputError(f"chunk index points at record opcode {raw[0]:#x}, not a chunk", self.path)
         # opcode 1, length 8, start 8, end 8, uncompressed size 8, crc 4, compression (4 + n), records length 8
-        (name_len,) = struct.unpack_from("<I", raw, 37)
-        (data_len,) = struct.unpack_from("<Q", raw, 41 + name_len)
-        data = raw[49 + name_len : 49 + name_len + data_len]
-        records = _decompress(data, place.compression, place.uncompressed_size, self.path)
+        opcode, length, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", raw)
+        compression = raw[41 : 41 + name_len]
+        if (
+            opcode != _CHUNK_OPCODE
+            or length != place.length - 9
+            or size != place.uncompressed_size
+            or compression != place.compression.encode()
+            or 49 + name_len > len(raw)
+            or struct.unpack_from("<Q", raw, 41 + name_len)[0] != place.length - 49 - name_len
+        ):
+            raise self._damaged("the chunk's header does not match the chunk index", number, frame)
+        try:
+            records = decompress(raw[49 + name_len :], place.compression, size)
+        except ValueError as exc:
+            raise self._damaged(f"the chunk cannot be decompressed ({exc})", number, frame) from None
+        if len(records) != size or (crc != 0 and zlib.crc32(records) != crc):
+            raise self._damaged("the chunk's records do not match its CRC", number, frame)
         self._cache[number] = records
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return records
-
-
-def _message_indexes(block: bytes) -> list[tuple[int, np.ndarray]]:
-    """Parse consecutive MessageIndex records: (channel id, (n, 2) uint64 [log_time, offset])."""
-    out = []
-    pos = 0
-    while pos < len(block):
-        opcode = block[pos]
-        (length,) = struct.unpack_from("<Q", block, pos + 1)
-        if opcode == _MESSAGE_INDEX_OPCODE:
-            channel_id, entries_len = struct.unpack_from("<HI", block, pos + 9)
-            entries = np.frombuffer(block, dtype="<u8", count=entries_len // 8, offset=pos + 15).reshape(-1, 2)
-            out.append((channel_id, entries))
-        pos += 9 + length
-    return out
-
-
-def _decompress(data: bytes, compression: str, size: int, path: Path) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise InputError(f"unknown chunk compression {compression!r}", path)

@@ -1,6 +1,6 @@
 """predictions.mcap: every checkpoint's predictions on the labels' timestamps, to open beside labels.mcap.
 
-Laid out like the labels MCAP (DESIGN.md): standard Foxglove protobuf
+Laid out like the labels MCAP (docs/design.md): standard Foxglove protobuf
 schemas, one channel per topic and drive (channel metadata ``{"drive": ...}``),
 every message of a frame logged at the frame's camera timestamp, and a
 metadata record ``bevmod.predictions`` holding the provenance. Topics, with
@@ -20,7 +20,6 @@ metadata record ``bevmod.predictions`` holding the provenance. Topics, with
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 from bevmod_core.foxglove import T_camera_grid, compressed_image, protobuf_schema, uint8_grid
 from bevmod_core.grid import BEVGrid
 from bevmod_core.labels import CHANNEL_DRIVE_KEY, FRAME_CAMERA
+from bevmod_core.mcapcheck import metadata_record
 from bevmod_core.render import MOVING, STATIC, bev_image, encode_png
 
 METADATA_NAME = "bevmod.predictions"
@@ -86,7 +86,7 @@ class PredictionsWriter:
     def __exit__(self, exc_type: object, *exc: object) -> None:
         try:
             if exc_type is None:
-                self._writer.add_metadata(METADATA_NAME, {"json": json.dumps(self._provenance, sort_keys=True)})
+                self._writer.add_metadata(METADATA_NAME, metadata_record(self._provenance))
                 self._writer.finish()
         finally:
             self._file.close()

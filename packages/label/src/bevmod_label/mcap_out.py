@@ -40,6 +40,7 @@ from bevmod_core.labels import (
     TOPIC_RECORDS,
     TOPIC_TF,
 )
+from bevmod_core.mcapcheck import metadata_record
 
 PROTOBUF_TOPICS = {
     TOPIC_TF: FrameTransforms,
@@ -109,7 +110,7 @@ def merge_parts(parts: Iterable[Path], output: IO[bytes], dataset: dict[str, Any
                 )
         if on_part is not None:
             on_part(part)
-    writer.add_metadata(DATASET_METADATA, {"json": json.dumps(dataset, sort_keys=True)})
+    writer.add_metadata(DATASET_METADATA, metadata_record(dataset))
     writer.finish()
 
 

@@ -1,0 +1,110 @@
+"""What the MCAP format (and bevmod's own records in it) offer to tell a damaged file from an intact one.
+
+An MCAP file carries a CRC-32 of its summary section (in the footer) and of
+every chunk's uncompressed records (in the chunk); the `mcap` package checks
+neither when it seeks. bevmod's metadata records (``bevmod.dataset``,
+``bevmod.predictions``) lie in the data section, which only the CRC of the whole
+data section covers, so their writers record a CRC-32 of the JSON beside it
+(``json_crc32``): a reader can check the metadata without reading the file.
+The message indexes have no checksum of their own; `bevmod_core.labels` checks
+them against the summary's statistics and the messages they point at.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from pathlib import Path
+from typing import Any, BinaryIO
+
+from bevmod_core.errors import DamagedArtifactError
+
+MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = 1 + 8 + 20  # opcode, record length, summary start, summary offset start, summary CRC
+JSON_KEY, CRC_KEY = "json", "json_crc32"
+
+
+def metadata_record(document: dict[str, Any]) -> dict[str, str]:
+    """The map of a bevmod metadata record: the JSON and its CRC-32 (decimal), for `metadata_json` to check."""
+    text = json.dumps(document, sort_keys=True)
+    return {JSON_KEY: text, CRC_KEY: str(zlib.crc32(text.encode()))}
+
+
+def metadata_json(record: dict[str, str], name: str, path: Path, hint: str) -> dict[str, Any]:
+    """The JSON of a bevmod metadata record, checked against its CRC where the writer recorded one.
+
+    Files written before the CRC was recorded have none and are read as they are.
+    """
+    text = record.get(JSON_KEY)
+    if text is None:
+        raise DamagedArtifactError(f"damaged: the '{name}' metadata record has no JSON", path, hint=hint)
+    crc = record.get(CRC_KEY)
+    if crc is not None and (not crc.isdigit() or int(crc) != zlib.crc32(text.encode())):
+        raise DamagedArtifactError(
+            f"damaged: the '{name}' metadata does not match the checksum recorded when it was written", path, hint=hint
+        )
+    try:
+        document = json.loads(text)
+    except ValueError as exc:
+        raise DamagedArtifactError(f"damaged: the '{name}' metadata is not JSON ({exc})", path, hint=hint) from None
+    if not isinstance(document, dict):
+        raise DamagedArtifactError(f"damaged: the '{name}' metadata is not a JSON object", path, hint=hint)
+    return document
+
+
+def check_summary(stream: BinaryIO, path: Path, hint: str) -> None:
+    """Check the summary section (schemas, channels, chunk and metadata indexes, statistics) against the footer's CRC.
+
+    A file whose footer records no CRC (0, as the format allows) passes; one without a summary is left to the reader.
+    The stream is left at its start.
+    """
+    try:
+        _check_summary(stream, path, hint)
+    finally:
+        stream.seek(0)
+
+
+def _check_summary(stream: BinaryIO, path: Path, hint: str) -> None:
+    size = stream.seek(0, 2)
+    if size < len(MAGIC) * 2 + _FOOTER:
+        return
+    stream.seek(size - len(MAGIC) - _FOOTER)
+    footer = stream.read(_FOOTER + len(MAGIC))
+    if footer[-len(MAGIC) :] != MAGIC or footer[0] != 0x02:
+        return  # not an MCAP footer: the reader says so in its own words
+    summary_start, _, crc = struct.unpack_from("<QQI", footer, 9)
+    if summary_start == 0 or crc == 0:
+        return
+    footer_start = size - len(MAGIC) - _FOOTER
+    if not 0 < summary_start <= footer_start:
+        raise DamagedArtifactError(f"damaged: the footer points at byte {summary_start}", path, hint=hint)
+    stream.seek(summary_start)
+    covered = stream.read(footer_start + _FOOTER - 4 - summary_start)  # up to the CRC field itself
+    if zlib.crc32(covered) != crc:
+        raise DamagedArtifactError(
+            f"damaged: the summary section (bytes {summary_start}-{footer_start}) does not match its CRC",
+            path,
+            hint=hint,
+        )
+
+
+def decompress(data: bytes, compression: str, size: int) -> bytes:
+    """A chunk's records; `ValueError` when the compressed bytes are damaged, whatever the codec says."""
+    if compression == "":
+        return data
+    if compression == "zstd":
+        import zstandard
+
+        try:
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        except zstandard.ZstdError as exc:
+            raise ValueError(f"zstd: {exc}") from None
+    if compression == "lz4":
+        import lz4.frame
+
+        try:
+            return lz4.frame.decompress(data)
+        except RuntimeError as exc:  # lz4 reports damage as a RuntimeError
+            raise ValueError(f"lz4: {exc}") from None
+    raise ValueError(f"unknown chunk compression {compression!r}")
