@@ -67,7 +67,7 @@ class ChainConfig:
     workers: int = 2  # processes for synthesis, labelling, flow and preparing samples
     # Training runs side by side on a CPU, each on its share of the cores for its whole run (0: one per core, at most
     # one per variant; runs left over train after them on the cores shared among fewer); on a GPU one at a time.
-    # Runs side by side train more samples per minute than one run on every core (benchmarks/bench_side_by_side.py),
+    # Runs side by side train more samples per minute than one run on every core (benchmarks/studies/side_by_side.py),
     # but the runs are another draw: torch's results change in their last bits with the number of threads, and the
     # weights with them. 1 keeps each run on every core.
     train_jobs: int = 1

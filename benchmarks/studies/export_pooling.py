@@ -1,6 +1,6 @@
 """Before and after, in one run: the learned view transform's pooling in the exported graph.
 
-    python benchmarks/bench_export_pooling.py      # the paper's network at 832x256, batch 1 (under a minute)
+    python -m benchmarks.studies.export_pooling      # the paper's network at 832x256, batch 1 (under a minute)
 
 The paper's network (random weights) is exported twice: once with
 ``adaptive_avg_pool2d`` as PyTorch's exporter decomposes it (gathers and
@@ -21,10 +21,10 @@ from pathlib import Path
 
 import torch
 
-# bench_model.py and bench_speed.py sit beside this script.
-from bench_model import machine
-from bench_speed import best_seconds, load
+from benchmarks.bench_speed import best_seconds, load
 
+# bench_model.py and bench_speed.py sit beside this script.
+from benchmarks.common import machine
 from bevmod_model import Checkpoint, ModelConfig, TrainingRecord, build_model
 from bevmod_model import export as export_module
 from bevmod_model.export import example_inputs, export_onnx

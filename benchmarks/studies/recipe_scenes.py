@@ -1,9 +1,9 @@
 """The same training minutes spent on more scenes: drives x epochs at a fixed number of sample-steps.
 
-    python benchmarks/recipe_scenes.py data DIR                                 # about 10 minutes on 2 cores
-    python benchmarks/recipe_scenes.py run DIR base --drives 72                 # 16 epochs, the old demo's budget
-    python benchmarks/recipe_scenes.py run DIR scenes2x --drives 144 --set epochs=8
-    python benchmarks/recipe_scenes.py run DIR scenes4x --drives 288 --set epochs=4
+    python -m benchmarks.studies.recipe_scenes data DIR                         # about 10 minutes on 2 cores
+    python -m benchmarks.studies.recipe_scenes run DIR base --drives 72         # 16 epochs, the old demo's budget
+    python -m benchmarks.studies.recipe_scenes run DIR scenes2x --drives 144 --set epochs=8
+    python -m benchmarks.studies.recipe_scenes run DIR scenes4x --drives 288 --set epochs=4
 
 `data` makes, with `bevmod synth` at 621x188 (8 frames a drive, Velodyne
 scans), label (vehicles, with depth) and flow (the defaults):
@@ -17,8 +17,8 @@ scans), label (vehicles, with depth) and flow (the defaults):
   reproduction's (seed 3021) test drives.
 
 `run` trains the `tiny` preset of `depth` (seed 0, 16 epochs unless `--set
-epochs=N`) with `TrainConfig` fields changed by `--set` and `ModelConfig`
-fields by `--model` (`--model lift_pooling=mean`), scores its best.pt
+epochs=N`) with configuration fields changed by `--set` (as `bevmod train
+--set`: `--set model.lift_pooling=mean`), scores its best.pt
 on the scored drives with `bevmod eval`, and appends a line to
 DIR/results.jsonl and prints it: the validation figure, the scored drives'
 moving IoU, AP, mIoU and moving IoU per 10 m, minutes, the machine.
@@ -26,19 +26,19 @@ moving IoU, AP, mIoU and moving IoU per 10 m, minutes, the machine.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
-from bench_model import machine
-from recipe import commands, drive_names, pairs, record, with_model
-
+from benchmarks.common import drive_names, machine, record, study_commands
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_eval import EvalConfig, evaluate
 from bevmod_flow import FlowConfig, flow_cache
 from bevmod_label import LabelConfig, label_kitti
-from bevmod_train import preset, train
+from bevmod_train import configure, parse_sets, train
 
 SEED, SCORED_SEED = 7, 1007
 POOL = drive_names(1, 144) + drive_names(185, 144)
@@ -56,21 +56,22 @@ def make_data(folder: Path, workers: int) -> None:
     flow_cache(folder / "labels.mcap", folder / "flow.h5", FlowConfig(), workers=workers)
 
 
-def run(folder: Path, name: str, drives: int, changes: dict, model: dict) -> None:
+def run(folder: Path, name: str, drives: int, changes: dict[str, Any]) -> None:
     split = folder / f"split-{drives}.json"
     split.write_text(json.dumps({"train": POOL[:drives], "val": VALIDATION}, indent=1))
-    config = preset("tiny", "depth", split_file=str(split), **{"epochs": 16, "seed": 0, **changes})
-    config = with_model(config, model)
+    base = {"preset": "tiny", "variant": "depth", "split_file": str(split), "epochs": 16, "seed": 0}
+    config = configure(base, changes)
     labels, flow, out = folder / "labels.mcap", folder / "flow.h5", folder / "runs" / name
     started = time.time()
-    summary = train(labels, flow, out, config, resume=(out / "state.pt").is_file())
+    result = train(labels, flow, out, config, resume=(out / "state.pt").is_file())
     minutes = (time.time() - started) / 60
     eval_config = EvalConfig(drives=tuple(SCORED), predictions=False, compare_precisions=(), speed_iterations=2)
     evaluate([out / "best.pt"], labels, flow, out / "scored", eval_config)
     (scored,) = json.loads((out / "scored" / "report.json").read_text())["checkpoints"].values()
     metrics = scored["metrics"]
     row = {
-        "name": name, "drives": drives, "set": changes, "model": {k: str(v) for k, v in model.items()}, "best": summary["best"], "train_minutes": round(minutes, 1),
+        "name": name, "drives": drives, "set": changes, "train_minutes": round(minutes, 1),
+        "best": None if result.best is None else dataclasses.asdict(result.best),
         "scored": {
             "moving_iou": metrics["overall"]["moving_iou"],
             "moving_ap": metrics["pr_curves"]["moving"]["average_precision"],
@@ -84,13 +85,13 @@ def run(folder: Path, name: str, drives: int, changes: dict, model: dict) -> Non
 
 
 def main() -> None:
-    parser, one = commands(__doc__)
+    parser, one = study_commands(__doc__)
     one.add_argument("--drives", type=int, choices=range(1, len(POOL) + 1), metavar=f"1..{len(POOL)}", default=72)
     args = parser.parse_args()
     if args.command == "data":
         make_data(args.folder, args.workers)
     else:
-        run(args.folder, args.name, args.drives, pairs(args.set), pairs(args.model))
+        run(args.folder, args.name, args.drives, parse_sets(args.set))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Training runs side by side on a CPU: one run on every core against one run per core on one thread each.
 
-    python benchmarks/bench_side_by_side.py                      # variants depth and front, 3 rounds of 20 steps
-    python benchmarks/bench_side_by_side.py --variants flow --rounds 1 --steps 10
+    python -m benchmarks.studies.side_by_side                      # variants depth and front, 3 rounds of 20 steps
+    python -m benchmarks.studies.side_by_side --variants flow --rounds 1 --steps 10
 
 What `bevmod demo` and `bevmod reproduce` choose between on a CPU
 (`ChainConfig.train_jobs`): train their runs one after the other, each with
@@ -27,10 +27,10 @@ from typing import Any
 
 import torch
 
-# bench_model.py and bench_speed.py sit beside this script, so `python benchmarks/bench_side_by_side.py` finds them.
-from bench_model import machine
-from bench_speed import tiny_training_step
+from benchmarks.bench_speed import tiny_training_step
 
+# bench_model.py and bench_speed.py sit beside this script, so `python -m benchmarks.studies.side_by_side` finds them.
+from benchmarks.common import machine
 from bevmod_core.workers import usable_cpus
 from bevmod_model.runtime import cpu_has_bf16
 

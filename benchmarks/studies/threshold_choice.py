@@ -1,6 +1,6 @@
 """How well a decision threshold chosen on one set of drives carries to others.
 
-    python benchmarks/threshold_choice.py RUN/best.pt [RUN2/best.pt ...] \\
+    python -m benchmarks.studies.threshold_choice RUN/best.pt [RUN2/best.pt ...] \\
         --set val8=demo/labels.mcap:demo/flow.h5:'*_0289_sync,*_029[0-6]_sync' \\
         --set val32=demo/labels.mcap:demo/flow.h5:'*_0289_sync,*_029?_sync,*_03[01]?_sync,*_0320_sync' \\
         --set test=demo/labels.mcap:demo/flow.h5:'*_032[1-9]_sync,*_03[34]?_sync,*_035[0-2]_sync'
@@ -22,9 +22,8 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-from bench_model import machine
-from scored_frames import ScoredFrames
 
+from benchmarks.common import ScoredFrames, machine
 from bevmod_core.metrics import ScoreHistogram
 from bevmod_model import load_checkpoint
 from bevmod_train.metrics import BINS  # the thresholds bevmod train tries: 0.01 .. 0.99

@@ -1,6 +1,6 @@
 """Moving recall per vehicle class, near and far: where a checkpoint misses which vehicles.
 
-    python benchmarks/recall_by_class.py reproduction/runs/depth/best.pt \\
+    python -m benchmarks.studies.recall_by_class reproduction/runs/depth/best.pt \\
         --labels reproduction/labels.mcap --flow reproduction/flow.h5 \\
         --drives '*_061[3-9]_sync' --drives '*_062?_sync' --drives '*_063[0-6]_sync'
 
@@ -15,9 +15,8 @@ cells each part holds.
 from __future__ import annotations
 
 import numpy as np
-from bench_model import machine
-from scored_frames import ScoredFrames, argument_parser
 
+from benchmarks.common import ScoredFrames, argument_parser, machine
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import class_layer_value
 

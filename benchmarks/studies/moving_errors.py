@@ -1,6 +1,6 @@
 """Where a checkpoint's moving-class errors lie: wrong motion, wrong extent or place, or nothing near.
 
-    python benchmarks/moving_errors.py demo/runs/depth/best.pt \\
+    python -m benchmarks.studies.moving_errors demo/runs/depth/best.pt \\
         --labels demo/labels.mcap --flow demo/flow.h5 --drives '*_032[1-9]_sync' --drives '*_03[34]?_sync' \\
         --drives '*_035[0-2]_sync'
 
@@ -27,8 +27,8 @@ from collections import Counter
 
 import cv2
 import numpy as np
-from bench_model import machine
-from scored_frames import ScoredFrames, argument_parser
+
+from benchmarks.common import ScoredFrames, argument_parser, machine
 
 
 def near(mask: np.ndarray, cells: int) -> np.ndarray:
