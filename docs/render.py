@@ -1,8 +1,9 @@
 """Render the figures of the README and docs/ from the committed result files in docs/results/.
 
 A rendered block in a Markdown file is delimited by two comments; the first names
-the renderer (a module in docs/renderers/ with ``render(data: dict) -> str``) and
-the JSON file it reads:
+the renderer (a module in docs/renderers/ with ``render(data: dict) -> str``, or
+``module.function`` for another function of that signature) and the JSON file it
+reads:
 
     <!-- rendered by speed from docs/results/speed.json -->
     ...Markdown the renderer wrote...
@@ -24,26 +25,29 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 BLOCK = re.compile(
-    r"(?P<open><!-- rendered by (?P<renderer>[a-z0-9_]+) from (?P<source>\S+) -->\n)(?P<body>.*?)(?P<close><!-- end rendered -->)",
+    r"(?P<open><!-- rendered by (?P<renderer>[a-z0-9_.]+) from (?P<source>\S+) -->\n)(?P<body>.*?)(?P<close><!-- end rendered -->)",
     re.S,
 )
 
 
 def pages() -> list[Path]:
     """Every Markdown page that may hold a rendered block."""
-    return sorted({ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("packages/*/README.md"), ROOT / "cli/README.md"})
+    return sorted(
+        {ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("packages/*/README.md"), ROOT / "cli/README.md"}
+    )
 
 
 def _renderer(name: str):
     if str(ROOT / "docs" / "renderers") not in sys.path:  # so that renderers can import their common module
         sys.path.insert(0, str(ROOT / "docs" / "renderers"))
-    path = ROOT / "docs" / "renderers" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"bevmod_docs_renderer_{name}", path)
+    module_name, _, function = name.partition(".")
+    path = ROOT / "docs" / "renderers" / f"{module_name}.py"
+    spec = importlib.util.spec_from_file_location(f"bevmod_docs_renderer_{module_name}", path)
     if spec is None or spec.loader is None or not path.is_file():
         raise SystemExit(f"error: no renderer {path.relative_to(ROOT)}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    return module.render
+    return getattr(module, function or "render")
 
 
 def render_page(text: str) -> str:

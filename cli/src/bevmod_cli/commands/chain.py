@@ -104,7 +104,7 @@ def fp32_note(device: str) -> str | None:
         return None
     return (
         "note: this CPU computes bf16 neither with AMX nor with AVX512-BF16, so the models train in fp32: expect "
-        "about twice the minutes of a CPU with AMX (README: the demo by CPU)"
+        "about twice the minutes of a CPU with AMX (docs/speed.md)"
     )
 
 

@@ -9,7 +9,7 @@ Two presets (`preset`):
 - ``tiny``: a run of minutes on 2 CPU cores, for the demo and the tests —
   320x96 input, 0.5 m cells, encoders at a quarter of ResNet18's width and a
   quarter-width decoder, batch 4, 12 epochs, lr 5e-3 (chosen on synthetic
-  drives, see the README).
+  drives: docs/experiments.md).
 
 A variant (`VARIANTS`) picks the model's motion input, head and view transform
 on top of a preset; variant ``depth`` (`RECOMMENDED`, the default of `preset`
@@ -214,7 +214,7 @@ PRESETS = ("paper", "tiny")
 
 
 DEFAULT_DEPTH_WEIGHT = 1.0
-# Measured on the demo's drives (packages/train/README.md, "How much a moving cell weighs"): with ENet's 1.02 the
+# Measured on the demo's drives (docs/experiments.md, "How much a moving cell weighs"): with ENet's 1.02 the
 # moving cells outweigh the rest 27 to 1 and the lifted models paint a blur around each vehicle.
 TINY_LIFTED_ENET_C = 1.10
 
@@ -239,8 +239,7 @@ def preset(name: str, variant: str = RECOMMENDED, **overrides: Any) -> TrainConf
             workers=1,
             depth_weight=depth_weight,
             # For the lifted models only, where they were measured: the paper's rows keep the paper's loss. Soft Dice
-            # beside the BCE, and ENet weights that weight the moving cells up less (README, "What the levers of the
-            # recipe did").
+            # beside the BCE, and ENet weights that weight the moving cells up less (docs/experiments.md, "The levers").
             dice_weight=1.0 if variant in LIFTED else 0.0,
             enet_c=TINY_LIFTED_ENET_C if variant in LIFTED else ENET_C,
         )
