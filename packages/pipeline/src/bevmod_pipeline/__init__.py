@@ -5,7 +5,7 @@ from bevmod_pipeline import DEMO, run_chain, predict
 
 result = run_chain("demo/", DEMO)            # synth -> label -> flow -> train -> eval
 result.report.comparison                     # a row per trained variant (bevmod_eval.schema)
-predict("demo/runs/flow/best.pt", "kitti_raw/2011_09_26/2011_09_26_drive_0001_sync", "pred/")
+predict("demo/runs/depth/best.pt", "kitti_raw/2011_09_26/2011_09_26_drive_0001_sync", "pred/")
 ```
 """
 
