@@ -210,6 +210,15 @@ def test_no_drives(tmp_path):
 def test_no_drive_matches_the_pattern(root):
     with pytest.raises(InputError, match="no KITTI raw drives match '\\*_0002_\\*'"):
         find_drives(root, "*_0002_*")
+    with pytest.raises(InputError, match="no KITTI raw drives match '\\*_0002_\\*', '\\*_0003_\\*'"):
+        find_drives(root, ["*_0002_*", "*_0003_*"])
+
+
+def test_several_globs_select_every_drive_any_of_them_matches(root):
+    shutil.copytree(root / DATE / DRIVE, root / DATE / DRIVE.replace("0001", "0002"))
+    shutil.copytree(root / DATE / DRIVE, root / DATE / DRIVE.replace("0001", "0003"))
+    names = [d.name for d in find_drives(root, ["*_0001_sync", "*_0003_sync"])]
+    assert names == [DRIVE, DRIVE.replace("0001", "0003")]
 
 
 def test_error_types(root):

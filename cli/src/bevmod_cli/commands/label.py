@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from bevmod_cli.options import DRIVES, WORKERS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_core.grid import BEVGrid
 from bevmod_core.shards import Shard
@@ -17,18 +18,14 @@ from bevmod_label.stats import format_table
 def label(
     kitti_root: Annotated[Path, typer.Argument(help="KITTI raw root: <root>/<date>/<date>_drive_<NNNN>_sync/.")],
     out_path: Annotated[Path, typer.Option("--out", help="The labels MCAP to write.")],
-    drives: Annotated[
-        str, typer.Option("--drives", help="Glob on drive folder names, e.g. '*_drive_000?_sync'.")
-    ] = "*",
+    drives: Annotated[list[str] | None, DRIVES] = None,
     overrides: Annotated[
         Path | None, typer.Option("--overrides", help="YAML or JSON file of per-track moving/static overrides.")
     ] = None,
     grid_cell: Annotated[float, typer.Option("--grid-cell", help="BEV cell size (m).")] = 0.25,
     grid_forward: Annotated[float, typer.Option("--grid-forward", help="BEV forward range, 0 to this (m).")] = 50.0,
     grid_lateral: Annotated[float, typer.Option("--grid-lateral", help="BEV lateral half-width, ± this (m).")] = 25.0,
-    workers: Annotated[
-        int, typer.Option("--workers", help="Drives labelled in parallel (default 0: one per CPU).")
-    ] = 0,
+    workers: Annotated[int, WORKERS] = 0,
     skip_invalid: Annotated[
         bool, typer.Option("--skip-invalid", help="Label the valid drives and report the others instead of stopping.")
     ] = False,
@@ -64,7 +61,7 @@ def label(
             kitti_root,
             out_path,
             LabelConfig(grid=grid, depth=depth),
-            pattern=drives,
+            pattern=drives or "*",
             overrides_path=overrides,
             workers=None if workers == 0 else workers,
             skip_invalid=skip_invalid,

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from bevmod_cli.options import WORKERS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_synth import SynthConfig, generate, parse_size
 
@@ -38,9 +39,7 @@ def synth(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Write every drive anew, even those made with another configuration.")
     ] = False,
-    workers: Annotated[
-        int, typer.Option("--workers", help="Processes writing drives side by side (default 0: one per usable CPU).")
-    ] = 0,
+    workers: Annotated[int, WORKERS] = 0,
 ) -> None:
     """Write synthetic KITTI raw drives (camera 2, OXTS, Velodyne, tracklets) and a ground_truth.json per drive.
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,7 +66,7 @@ def label_kitti(
     root: Path,
     output: Path,
     config: LabelConfig | None = None,
-    pattern: str = "*",
+    pattern: str | Sequence[str] = "*",
     overrides_path: Path | None = None,
     workers: int | None = 1,
     skip_invalid: bool = False,
@@ -73,7 +74,7 @@ def label_kitti(
     shard: Shard | None = None,
     merge_only: bool = False,
 ) -> LabelSummary:
-    """Label every drive under ``root`` matching ``pattern`` into the MCAP ``output``.
+    """Label every drive under ``root`` matching ``pattern`` (a glob, or several) into the MCAP ``output``.
 
     Nothing appears under ``output`` until it is complete. A drive that fails
     `check_drive`, or whose frames turn out damaged while it is labelled, stops

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fnmatch
 import re
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -240,18 +241,26 @@ class KittiDrive:
         return raw.reshape(-1, 4)
 
 
-def find_drives(root: Path, pattern: str = "*") -> list[KittiDrive]:
-    """Every ``<date>/<date>_drive_<NNNN>_sync`` under a KITTI raw root whose name matches ``pattern``."""
+def find_drives(root: Path, pattern: str | Sequence[str] = "*") -> list[KittiDrive]:
+    """Every ``<date>/<date>_drive_<NNNN>_sync`` under a KITTI raw root whose name matches ``pattern`` (or any of
+    several globs)."""
     root = Path(root)
     if not root.is_dir():
         raise InputError("KITTI raw root does not exist", root)
+    patterns = [pattern] if isinstance(pattern, str) else list(pattern)
     drives = []
     for date_dir in sorted(p for p in root.iterdir() if p.is_dir()):
         for path in sorted(date_dir.iterdir()):
             match = DRIVE_DIR.match(path.name)
-            if match and match.group(1) == date_dir.name and path.is_dir() and fnmatch.fnmatch(path.name, pattern):
+            if match and match.group(1) == date_dir.name and path.is_dir() and matches(path.name, patterns):
                 drives.append(KittiDrive(root, DriveId(match.group(1), match.group(2))))
     if not drives:
-        what = "no KITTI raw drives" if pattern == "*" else f"no KITTI raw drives match {pattern!r}"
+        wanted = ", ".join(repr(p) for p in patterns)
+        what = "no KITTI raw drives" if patterns == ["*"] else f"no KITTI raw drives match {wanted}"
         raise InputError(f"{what} (expected <root>/<date>/<date>_drive_<NNNN>_sync/)", root)
     return drives
+
+
+def matches(name: str, patterns: Sequence[str]) -> bool:
+    """Whether a drive name matches any of the globs (`--drives`, repeatable)."""
+    return any(fnmatch.fnmatch(name, p) for p in patterns)
