@@ -178,9 +178,9 @@ def _run(
         epochs_done=parts.history[-1]["epoch"] if parts.history else 0,
         best=EpochScore.of(parts.history[parts.best["epoch"] - 1]) if parts.best["epoch"] else None,
         last=EpochScore.of(parts.history[-1]) if parts.history else None,
-        samples=run["samples"],
+        samples={"train": len(train_set), "val": len(val_set)},
         split=split,
-        initialisation=run["initialisation"],
+        initialisation=_initialisation(config),
         processes=processes.world,
         device=str(processes.device),
     )
