@@ -13,6 +13,7 @@ from bevmod_cli.commands import eval as eval_command
 from bevmod_cli.ui import err, out
 from bevmod_core.errors import BevmodError
 from bevmod_core.provenance import versions
+from bevmod_core.workers import user_error_from_worker
 
 app = typer.Typer(
     name="bevmod",
@@ -53,5 +54,6 @@ def main() -> None:
     try:
         app(standalone_mode=True)
     except BevmodError as exc:
+        exc = user_error_from_worker(exc)  # one raised in a DataLoader worker: its own line, not its traceback
         err.print(f"[bold red]error:[/] {escape(exc.one_line())}", highlight=False)
         sys.exit(1)

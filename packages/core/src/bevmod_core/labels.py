@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import struct
-import zlib
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ import numpy as np
 from bevmod_core.errors import DamagedArtifactError, InputError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.tracklets import OBJECT_TYPES
-from bevmod_core.mcapcheck import check_summary, decompress, metadata_json
+from bevmod_core.mcapcheck import check_summary, chunk_records, metadata_json
 
 TOPIC_IMAGE = "/camera/image_02"
 TOPIC_CALIBRATION = "/camera/calibration"
@@ -141,7 +140,7 @@ class _ChunkPlace:
     uncompressed_size: int
 
 
-_MESSAGE_OPCODE, _CHUNK_OPCODE, _MESSAGE_INDEX_OPCODE = 0x05, 0x06, 0x07
+_MESSAGE_OPCODE, _MESSAGE_INDEX_OPCODE = 0x05, 0x07
 _EVERY_FRAME = (TOPIC_TF, TOPIC_BEV, TOPIC_FRONT_VIEW)  # topics with a message for every frame (images may lack one)
 REMAKE = "the file is damaged: make it again with `bevmod label KITTI_ROOT --out FILE`"
 
@@ -317,18 +316,18 @@ class LabelsReader:
             begin = ci.chunk_start_offset + ci.chunk_length
             block = self._read(begin, ci.message_index_length)
             for channel_id, offset in wanted.items():
-                entries = self._message_index(block, offset - begin, channel_id, number)
-                times, offsets = entries[:, 0], entries[:, 1]
-                if len(entries) and (
+                index = self._message_index(block, offset - begin, channel_id, number)
+                times, offsets = index[:, 0], index[:, 1]
+                if len(index) and (
                     times.min() < ci.message_start_time
                     or times.max() > ci.message_end_time
                     or offsets.max() >= ci.uncompressed_size
                 ):
                     raise self._damaged(f"the message index of chunk {number} points outside the chunk", number)
                 target = places[channel_of[channel_id]]
-                for log_time, at in entries:
+                for log_time, at in index:
                     target[int(log_time)] = (number, int(at))
-                counts[channel_id] += len(entries)
+                counts[channel_id] += len(index)
         # The message indexes carry no checksum: each channel must list as many distinct times as the statistics
         # (in the summary, which its CRC covers) count messages, and every topic's times must be frames' times.
         stats = summary.statistics.channel_message_counts if summary.statistics is not None else {}
@@ -416,25 +415,10 @@ class LabelsReader:
             self._cache.move_to_end(number)
             return cached
         place = self._chunks[number]
-        raw = self._read(place.start, place.length)
-        # opcode 1, length 8, start 8, end 8, uncompressed size 8, crc 4, compression (4 + n), records length 8
-        opcode, length, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", raw)
-        compression = raw[41 : 41 + name_len]
-        if (
-            opcode != _CHUNK_OPCODE
-            or length != place.length - 9
-            or size != place.uncompressed_size
-            or compression != place.compression.encode()
-            or 49 + name_len > len(raw)
-            or struct.unpack_from("<Q", raw, 41 + name_len)[0] != place.length - 49 - name_len
-        ):
-            raise self._damaged("the chunk's header does not match the chunk index", number, frame)
         try:
-            records = decompress(raw[49 + name_len :], place.compression, size)
+            records = chunk_records(self._read(place.start, place.length), place.compression, place.uncompressed_size)
         except ValueError as exc:
-            raise self._damaged(f"the chunk cannot be decompressed ({exc})", number, frame) from None
-        if len(records) != size or (crc != 0 and zlib.crc32(records) != crc):
-            raise self._damaged("the chunk's records do not match its CRC", number, frame)
+            raise self._damaged(str(exc), number, frame) from None
         self._cache[number] = records
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)

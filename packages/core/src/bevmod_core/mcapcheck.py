@@ -89,6 +89,28 @@ def _check_summary(stream: BinaryIO, path: Path, hint: str) -> None:
         )
 
 
+def chunk_records(raw: bytes, compression: str, uncompressed_size: int) -> bytes:
+    """The uncompressed records of the Chunk record ``raw``, as its chunk index describes it, checked against the
+    chunk's CRC; `ValueError` saying what is wrong when they are not what was written."""
+    # opcode 1, length 8, start 8, end 8, uncompressed size 8, crc 4, compression (4 + n), records length 8
+    if len(raw) < 49:
+        raise ValueError("the chunk is shorter than its header")
+    opcode, length, _, _, size, crc, name_len = struct.unpack_from("<BQQQQII", raw)
+    if (
+        opcode != 0x06
+        or length != len(raw) - 9
+        or size != uncompressed_size
+        or raw[41 : 41 + name_len] != compression.encode()
+        or 49 + name_len > len(raw)
+        or struct.unpack_from("<Q", raw, 41 + name_len)[0] != len(raw) - 49 - name_len
+    ):
+        raise ValueError("the chunk's header does not match the chunk index")
+    records = decompress(raw[49 + name_len :], compression, size)
+    if len(records) != size or (crc != 0 and zlib.crc32(records) != crc):
+        raise ValueError("the chunk's records do not match its CRC")
+    return records
+
+
 def decompress(data: bytes, compression: str, size: int) -> bytes:
     """A chunk's records; `ValueError` when the compressed bytes are damaged, whatever the codec says."""
     if compression == "":
@@ -99,12 +121,12 @@ def decompress(data: bytes, compression: str, size: int) -> bytes:
         try:
             return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
         except zstandard.ZstdError as exc:
-            raise ValueError(f"zstd: {exc}") from None
+            raise ValueError(f"the chunk cannot be decompressed (zstd: {exc})") from None
     if compression == "lz4":
         import lz4.frame
 
         try:
             return lz4.frame.decompress(data)
         except RuntimeError as exc:  # lz4 reports damage as a RuntimeError
-            raise ValueError(f"lz4: {exc}") from None
+            raise ValueError(f"the chunk cannot be decompressed (lz4: {exc})") from None
     raise ValueError(f"unknown chunk compression {compression!r}")

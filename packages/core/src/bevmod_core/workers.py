@@ -12,11 +12,12 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.connection
 import os
+import re
 import signal
 import threading
 from collections.abc import Callable
 
-from bevmod_core.errors import ConfigError
+from bevmod_core.errors import BevmodError, ConfigError
 
 
 def usable_cpus() -> int:
@@ -61,3 +62,23 @@ def describe_exit(exitcode: int | None) -> str:
         why = ": the out-of-memory killer, or kill -9" if exitcode == -signal.SIGKILL else ""
         return f"killed by {name}{why}"
     return f"exit code {exitcode}"
+
+
+_LOADER_WORKER = re.compile(r"Caught \w+ in DataLoader worker process \d+\.\nOriginal Traceback")
+
+
+def user_error_from_worker(error: BevmodError) -> BevmodError:
+    """A user error raised in a torch DataLoader worker, as the worker raised it: one line.
+
+    A process-pool worker's error reaches the parent pickled, whole (`BevmodError.__reduce__`). torch's
+    DataLoader instead raises in the parent a new error of the worker's type whose text is the worker's whole
+    traceback ("Caught InputError in DataLoader worker process 0. Original Traceback ..."); its last line is
+    the worker's error. Any other error is returned as it is.
+    """
+    text = error.message
+    if error.path is not None or not _LOADER_WORKER.match(text):
+        return error
+    kind = type(error)
+    last = text.rstrip("\n").rsplit("\n", 1)[-1]
+    prefix = f"{kind.__module__}.{kind.__qualname__}: "
+    return kind(last.removeprefix(prefix)) if last.startswith(prefix) else error

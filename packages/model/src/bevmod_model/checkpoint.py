@@ -11,6 +11,11 @@ A checkpoint is a ``torch.save`` of a plain dict (loadable with
     state_dict     the network's state dict
     record         TrainingRecord.to_dict(): how it was trained (bevmod_model.record)
 
+The file is torch's zip archive, which records a CRC-32 of every member;
+torch does not check them when it loads, so `load_checkpoint` does
+(`bevmod_core.verify.check_zip`) before it unpickles anything: a damaged
+checkpoint is one line, never weights read from changed bytes.
+
 Format 1 (bevmod 0.1) kept a free-form ``extra`` dict instead of the record;
 `load_checkpoint` converts it (`record_from_v1`), filling the flow settings
 from the flow cache it names where that file is still there.
@@ -30,6 +35,7 @@ from bevmod_core.errors import ConfigError, InputError, StaleArtifactError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.provenance import code_version, versions
+from bevmod_core.verify import check_zip
 from bevmod_model import __version__
 from bevmod_model.config import ModelConfig
 from bevmod_model.model import BEVModNet, build_model
@@ -37,6 +43,7 @@ from bevmod_model.record import ArtifactRef, TrainingRecord
 
 FORMAT = "bevmod.model-checkpoint/2"
 FORMAT_V1 = "bevmod.model-checkpoint/1"
+REMAKE = "the file is damaged: use another copy, or train again with `bevmod train`"
 
 
 @dataclass(frozen=True)
@@ -100,6 +107,7 @@ def load_checkpoint(
     path = Path(path)
     if not path.is_file():
         raise InputError("checkpoint does not exist", path)
+    check_zip(path, REMAKE)
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except (RuntimeError, pickle.UnpicklingError, EOFError, ValueError) as exc:

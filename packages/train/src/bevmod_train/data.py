@@ -26,13 +26,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from bevmod_core.errors import ConfigError, InputError
+from bevmod_core.errors import BevmodError, ConfigError, InputError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_core.labels import FRONT_VIEW_MOVING, FRONT_VIEW_STATIC, CameraInfo, LabelsReader, class_layer_value
 from bevmod_core.progress import Progress
 from bevmod_core.samples import Sample, SampleReaders
+from bevmod_core.workers import user_error_from_worker
 from bevmod_model.inputs import network_inputs
 from bevmod_train.config import TrainConfig
 from bevmod_train.transforms import flipped, jitter, photometric_factors, zoomed
@@ -198,10 +199,13 @@ def prepare(
     loader = DataLoader(raw, batch_size=16, num_workers=config.workers, collate_fn=_stack)
     progress.start(f"prepare {what}", f"preparing {what} samples", len(samples))
     parts: dict[str, list[torch.Tensor]] = {}
-    for batch in loader:
-        for key, value in batch.items():
-            parts.setdefault(key, []).append(value)
-        progress.advance(f"prepare {what}", len(batch["rgb"]))
+    try:
+        for batch in loader:
+            for key, value in batch.items():
+                parts.setdefault(key, []).append(value)
+            progress.advance(f"prepare {what}", len(batch["rgb"]))
+    except BevmodError as exc:  # a damaged frame found by a worker: the worker's own line
+        raise user_error_from_worker(exc) from None
     tensors = {key: torch.cat(values) for key, values in parts.items()}
     return PreparedSamples(
         samples=samples,
