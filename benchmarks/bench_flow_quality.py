@@ -1,32 +1,47 @@
-"""Quality against speed of every flow backend and preset: the table in packages/flow/README.md.
+"""Quality against speed of every flow backend and preset, RAFT from a weights file beside DIS and Farnebäck.
 
-    python benchmarks/bench_flow_quality.py
+    python benchmarks/bench_flow_quality.py [--weights raft-small.pth] [--out docs/results/flow.json]
 
-End-point error (mean over pixels with known ground truth, in pixels) on the
-real Middlebury RubberWhale pair (../shared/flow-sample, or BEVMOD_SHARED) and
-on synthetic drives with ground-truth flow made here with `bevmod synth
---write-flow` (seed 0; the tuned preset was chosen on seed 3), and the time
-per frame at 1242x375: the median over the synthetic pairs of the CPU time of
-the backend call with one OpenCV thread (CPU time, because this machine is
-shared and wall time swings with the other load).
+End-point error (mean over pixels with known ground truth, in pixels) and
+Fl-all (KITTI's outlier rate: the share of those pixels whose error is both
+over 3 px and over 5 % of the true flow's length) on the real Middlebury
+RubberWhale pair (../shared/flow-sample, or BEVMOD_SHARED) and on synthetic
+drives with the exact ground-truth flow `bevmod synth --write-flow` makes
+(seed 0; DIS's tuned preset was chosen on seed 3). Speed in pairs per second
+at 621x188 and 1242x375 (synthetic frames, resized for the first): the
+median wall time of one backend call in this process, every backend run in
+turns on the same pairs in one run, OpenCV and torch with their default
+threads. RAFT also runs its pairs in batches (``batch``) as the flow stage
+does. Run it under the project's flock so that no other timing overlaps; the
+JSON says whether the long background study was running.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime as dt
+import json
 import os
+import statistics
+import subprocess
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
-from bench_flow import machine
+import torch
+from bench_flow import load, machine
 
-from bevmod_flow import BACKENDS, FlowConfig, endpoint_error, read_flo
+from bevmod_core import __version__
+from bevmod_flow import BACKENDS, FlowConfig, read_flo
+from bevmod_flow.middlebury import known_flow
 
 SHARED = Path(os.environ.get("BEVMOD_SHARED", Path(__file__).resolve().parent.parent.parent / "shared"))
-Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # prev RGB, next RGB, ground-truth flow
+Pair = tuple[np.ndarray, np.ndarray, np.ndarray]  # prev RGB, next RGB, ground-truth flow (NaN or huge: unknown)
+SIZES = ((621, 188), (1242, 375))
 
 
 def _read(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
@@ -59,43 +74,128 @@ def synthetic_pairs(folder: Path, drives: int, frames: int) -> list[Pair]:
     return pairs
 
 
-def evaluate(config: FlowConfig, pairs: list[Pair]) -> tuple[float, float]:
-    """(mean end-point error, median CPU seconds per pair) of ``config`` over ``pairs``."""
-    backend = config.make_backend()
-    errors, seconds = [], []
+def errors(flow: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per known pixel: the end-point error and the true flow's length."""
+    known = known_flow(truth)
+    epe = np.linalg.norm(flow[known] - truth[known], axis=-1)
+    return epe, np.linalg.norm(truth[known], axis=-1)
+
+
+def quality(backend: Callable[..., Any], pairs: list[Pair]) -> dict[str, float]:
+    """Mean EPE over pairs (each pair's mean over its pixels) and Fl-all over all pixels, in per cent."""
+    epes, outliers, pixels = [], 0, 0
     for prev, nxt, truth in pairs:
-        start = time.process_time()
-        flow = backend(prev, nxt)
-        seconds.append(time.process_time() - start)
-        errors.append(endpoint_error(flow, truth))
-    return float(np.mean(errors)), float(np.median(seconds))
+        epe, length = errors(backend(prev, nxt), truth)
+        epes.append(float(epe.mean()))
+        outliers += int(np.count_nonzero((epe > 3) & (epe > 0.05 * length)))
+        pixels += epe.size
+    return {"epe": float(np.mean(epes)), "fl_all": 100 * outliers / pixels}
+
+
+def speed(backend: Any, pairs: list[tuple[np.ndarray, np.ndarray]], batch: int = 1) -> float:
+    """Pairs per second of CPU time: the median over calls of the CPU seconds per pair (one warm-up call first)."""
+    many = getattr(backend, "flow_batch", None)
+
+    def run(chunk: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        if many is not None:
+            many([p for p, _ in chunk], [n for _, n in chunk])
+        else:
+            for p, n in chunk:
+                backend(p, n)
+
+    run(pairs[:batch])
+    times = []
+    for start in range(0, max(1, len(pairs) - batch + 1), batch):
+        began = time.process_time()
+        run(pairs[start : start + batch])
+        times.append((time.process_time() - began) / min(batch, len(pairs) - start))
+    return 1 / statistics.median(times)
+
+
+def background_study() -> bool:
+    return subprocess.run(["pgrep", "-f", "repro-venv"], capture_output=True).returncode == 0
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drives", type=int, default=2)
     parser.add_argument("--frames", type=int, default=11, help="frames per synthetic drive")
+    parser.add_argument("--weights", type=Path, default=SHARED / "flow-weights" / "raft-small.pth")
+    parser.add_argument("--speed-pairs", type=int, default=8, help="synthetic pairs timed per size")
+    parser.add_argument("--out", type=Path, default=None, help="write the figures as JSON (docs/results/flow.json)")
     args = parser.parse_args()
-    print(f"machine: {machine()}")
     cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    machine_line = machine()
+    print(f"machine: {machine_line}")
+    print(f"background study running: {background_study()}; {load()}")
     middlebury = [rubberwhale()]
     with tempfile.TemporaryDirectory() as tmp:
         synthetic = synthetic_pairs(Path(tmp), args.drives, args.frames)
     height, width = synthetic[0][0].shape[:2]
-    zero = np.mean([endpoint_error(np.zeros_like(truth), truth) for _, _, truth in synthetic])
-    print(
-        f"synthetic: {len(synthetic)} pairs at {width}x{height} (EPE of zero flow {zero:.3f} px); RubberWhale 584x388"
-    )
-    print()
-    print("| backend | preset | EPE RubberWhale (px) | EPE synthetic (px) | CPU ms per frame at 1242×375 |")
-    print("|---|---|---|---|---|")
+    zero = quality(lambda p, n: np.zeros((*p.shape[:2], 2), np.float32), synthetic)
+    print(f"synthetic: {len(synthetic)} pairs at {width}x{height} (zero flow: EPE {zero['epe']:.3f} px); RubberWhale")
+
+    timed = {
+        size: [(cv2.resize(p, size, interpolation=cv2.INTER_AREA), cv2.resize(n, size, interpolation=cv2.INTER_AREA))
+               for p, n, _ in synthetic[: args.speed_pairs]]
+        for size in SIZES
+    }  # fmt: skip
+    configs: list[tuple[FlowConfig, int]] = []
     for name, entry in BACKENDS.items():
-        for preset in entry.presets:
-            config = FlowConfig(backend=name, preset=preset)
-            epe_real, _ = evaluate(config, middlebury)
-            epe_synth, seconds = evaluate(config, synthetic)
-            default = " (default)" if preset == entry.default_preset else ""
-            print(f"| {name} | {preset}{default} | {epe_real:.3f} | {epe_synth:.3f} | {1000 * seconds:.1f} |")
+        if entry.learned:
+            if args.weights.is_file():
+                configs.append((FlowConfig(backend=name, weights=str(args.weights), device="cpu"), 1))
+                configs.append((FlowConfig(backend=name, weights=str(args.weights), device="cpu", batch=4), 4))
+            else:
+                print(f"no RAFT rows: {args.weights} does not exist")
+            continue
+        configs += [(FlowConfig(backend=name, preset=preset), 1) for preset in entry.presets]
+
+    rows = []
+    print()
+    print("| backend | preset | EPE RubberWhale | Fl-all RubberWhale | EPE synthetic | Fl-all synthetic "
+          "| pairs/s 621×188 | pairs/s 1242×375 |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for config, batch in configs:
+        backend = config.make_backend()
+        entry = BACKENDS[config.backend]
+        preset = str(backend.params["preset"])
+        row: dict[str, Any] = {
+            "backend": config.backend,
+            "preset": preset,
+            "default": config.backend == "dis" and preset == entry.default_preset,
+            "params": backend.params,
+            "batch": batch,
+        }
+        if batch == 1:
+            row["rubberwhale"] = quality(backend, middlebury)
+            row["synthetic"] = quality(backend, synthetic)
+        row["pairs_per_second"] = {f"{w}x{h}": speed(backend, timed[(w, h)], batch) for w, h in SIZES}
+        rows.append(row)
+        rw, sy, pps = row.get("rubberwhale"), row.get("synthetic"), row["pairs_per_second"]
+        cells = [f"{rw['epe']:.3f}", f"{rw['fl_all']:.2f} %", f"{sy['epe']:.3f}", f"{sy['fl_all']:.2f} %"] if rw and sy \
+            else ["", "", "", ""]  # fmt: skip
+        label = preset + (f", batch {batch}" if batch > 1 else "")
+        print(f"| {config.backend} | {label} | " + " | ".join(cells) + " | "
+              + " | ".join(f"{v:.2f}" for v in pps.values()) + " |", flush=True)  # fmt: skip
+    result = {
+        "bevmod_version": __version__,
+        "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine_line,
+        "background_study_running": background_study(),
+        "load_after": load(),
+        "command": "python benchmarks/bench_flow_quality.py" + (f" --out {args.out}" if args.out else ""),
+        "synthetic": {"pairs": len(synthetic), "size": [width, height], "drives": args.drives, "seed": 0,
+                      "zero_flow": zero},
+        "speed": {"pairs": args.speed_pairs, "sizes": [list(s) for s in SIZES],
+                  "how": "median CPU seconds per pair, one OpenCV and one torch thread"},
+        "weights": {"file": args.weights.name, "sha256": next((r["params"]["weights_sha256"] for r in rows if r["backend"] == "raft"), None)},
+        "rows": rows,
+    }  # fmt: skip
+    if args.out:
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

@@ -10,6 +10,8 @@ from flow_frames import SlidingTexture
 from bevmod_core.errors import ConfigError
 from bevmod_flow import BACKENDS, DISFlow, FlowConfig, compute_flow, endpoint_error, read_flo, register_backend
 
+CLASSICAL = sorted(name for name, entry in BACKENDS.items() if not entry.learned)  # RAFT: test_raft.py
+
 
 def _rubberwhale(flow_sample):
     pair = [
@@ -35,7 +37,7 @@ def test_every_preset_beats_zero_flow_on_rubberwhale(flow_sample, backend, prese
     assert error < bound < endpoint_error(np.zeros_like(truth), truth)
 
 
-@pytest.mark.parametrize("backend", sorted(BACKENDS))
+@pytest.mark.parametrize("backend", CLASSICAL)
 def test_a_translation_is_recovered(backend):
     texture = SlidingTexture(size=(96, 64), shift=(2.0, -1.0))
     drive = texture.frames[0].drive
@@ -67,7 +69,7 @@ def test_params_name_the_preset_and_every_setting():
 @pytest.mark.parametrize(
     "make",
     [
-        lambda: FlowConfig(backend="raft"),
+        lambda: FlowConfig(backend="flownet2"),
         lambda: FlowConfig(scale=0),
         lambda: FlowConfig(scale=1.5),
         lambda: FlowConfig(preset="slow").make_backend(),
@@ -127,7 +129,7 @@ def test_a_registered_backend_is_used_by_name():
         del BACKENDS["constant"]
 
 
-@pytest.mark.parametrize("backend", sorted(BACKENDS))
+@pytest.mark.parametrize("backend", CLASSICAL)
 def test_the_result_does_not_depend_on_opencv_threads(backend):
     texture = SlidingTexture(size=(320, 96))
     drive = texture.frames[0].drive

@@ -66,6 +66,9 @@ def eval_checkpoints(
         int, typer.Option("--speed-iterations", help="Timed runs per batch size for the model's fps.")
     ] = 10,
     no_predictions: Annotated[bool, typer.Option("--no-predictions", help="Do not write predictions.mcap.")] = False,
+    flow_weights: Annotated[
+        Path | None, typer.Option("--flow-weights", help="The learned flow's weights, if moved since `bevmod flow`.")
+    ] = None,
 ) -> None:
     """Score checkpoints on a labels MCAP: IoUs, per range and class, PR curves, IPM baseline, fps; write a report."""
     config = EvalConfig(
@@ -81,6 +84,7 @@ def eval_checkpoints(
         classes=classes,
         speed_iterations=speed_iterations,
         predictions=not no_predictions,
+        flow_weights=None if flow_weights is None else str(flow_weights),
     )
     with RichProgress() as progress:
         report = evaluate(checkpoints, labels, flow, out_dir, config, progress)

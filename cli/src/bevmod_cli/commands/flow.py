@@ -45,9 +45,21 @@ def flow(
     merge: Annotated[
         bool, typer.Option("--merge", help="Make OUT from the shards' parts; refuse if a frame has none.")
     ] = False,
+    weights: Annotated[
+        Path | None,
+        typer.Option("--weights", help="raft: the weights file (the authors' raft-*.pth or torchvision's state dict)."),
+    ] = None,
+    device: Annotated[str, typer.Option("--device", help="raft: auto (CUDA when there is one), cpu or cuda.")] = "auto",
+    precision: Annotated[
+        str | None, typer.Option("--precision", help="raft: fp32 (default), bf16, or fp16 on CUDA.")
+    ] = None,
+    iterations: Annotated[int | None, typer.Option("--iterations", help="raft: refinement steps (default 12).")] = None,
+    batch: Annotated[int, typer.Option("--batch", help="raft: frame pairs per forward pass (memory-capped).")] = 4,
 ) -> None:
     """Compute the flow from frame t-1 to t of every labelled frame and cache it; a rerun finishes or skips the work."""
-    config = FlowConfig(backend=backend, preset=preset, scale=scale)
+    params = {k: v for k, v in (("precision", precision), ("iterations", iterations)) if v is not None}
+    config = FlowConfig(backend=backend, preset=preset, params=params, scale=scale,
+                        weights=None if weights is None else str(weights), device=device, batch=batch)  # fmt: skip
     part = Shard.parse(shard) if shard is not None else None
     with RichProgress() as progress:
         summary = flow_cache(

@@ -49,12 +49,15 @@ def predict(
             show_default=False,
         ),
     ] = None,
+    flow_weights: Annotated[
+        Path | None, typer.Option("--flow-weights", help="The learned flow's weights, if moved since `bevmod flow`.")
+    ] = None,
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:
         summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
                               precision=precision, runtime=runtime, exported=onnx, flip_average=flip_average,
-                              progress=progress)  # fmt: skip
+                              flow_weights=flow_weights, progress=progress)  # fmt: skip
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
         f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "

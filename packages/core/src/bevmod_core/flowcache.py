@@ -78,11 +78,22 @@ def index_checksum(file: h5py.File) -> int:
 
 
 def flow_provenance(
-    backend: str, backend_params: dict[str, Any], scale: float, labels_artifact_id: str
+    backend: str,
+    backend_params: dict[str, Any],
+    scale: float,
+    labels_artifact_id: str,
+    weights_file: str | None = None,
 ) -> dict[str, Any]:
-    """The provenance block of a flow cache: its ``artifact_id`` changes with anything that changes the fields."""
+    """The provenance block of a flow cache: its ``artifact_id`` changes with anything that changes the fields.
+
+    ``weights_file``: where a learned backend's weights were, recorded in ``config`` for eval and predict to find
+    them but left out of the ``artifact_id`` (the weights' SHA-256 is among ``backend_params``), so the file may move.
+    """
     config = {"backend": backend, "params": backend_params, "scale": scale, "layout": LAYOUT}
-    return make_provenance("flow", config, {"labels_artifact_id": labels_artifact_id})
+    provenance = make_provenance("flow", config, {"labels_artifact_id": labels_artifact_id})
+    if weights_file is not None:
+        provenance["config"] = {**config, "weights_file": weights_file}
+    return provenance
 
 
 def to_float16(field: np.ndarray) -> np.ndarray:

@@ -65,6 +65,7 @@ def open_checkpoint(
     runtime: str = "torch",
     calibration: Callable[[Checkpoint], Calibration] | None = None,
     flip_average: bool | None = None,
+    flow_weights: str | None = None,
 ) -> Evaluated:
     """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
 
@@ -100,7 +101,12 @@ def open_checkpoint(
             f"checkpoint {path} predicts on a grid the labels cannot be scored on: {exc.message}", labels.path
         ) from None
     # The pipeline is timed with the flow the network learned from: the cache's settings (checked above).
-    flow_function = FlowConfig.of_cache(flow.config).make_function() if checkpoint.config.motion == "flow" else None
+    # ``flow_weights``: a learned flow's weights where they are not where the cache says (their digest is checked).
+    flow_function = (
+        FlowConfig.of_cache(flow.config, weights=flow_weights, device=str(device)).make_function()
+        if checkpoint.config.motion == "flow"
+        else None
+    )
     batches = calibration(checkpoint) if precision == INT8 and calibration is not None else None
     predictor = Predictor(
         checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches, flip_average=flip_average

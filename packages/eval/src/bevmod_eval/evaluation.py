@@ -94,6 +94,7 @@ class EvalConfig:
     speed_iterations: int = 10
     pipeline_frames: int = 20  # consecutive frames timed through the whole pipeline (after speed_warmup frames)
     predictions: bool = True  # write predictions.mcap
+    flow_weights: str | None = None  # a learned flow's weights file, where it is not where the flow cache says
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "speed_batch_sizes", tuple(self.speed_batch_sizes))
@@ -171,6 +172,7 @@ def evaluate(
                 config.runtime,
                 calibration,
                 config.flip_average,
+                flow_weights=config.flow_weights,
             )
             for p in checkpoints
         ]

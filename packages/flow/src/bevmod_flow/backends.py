@@ -4,9 +4,11 @@ A backend is a callable ``backend(prev_rgb, next_rgb) -> (H, W, 2) float32``
 giving, for each pixel of ``prev_rgb``, its displacement (u right, v down, in
 pixels) into ``next_rgb``. ``params`` holds everything that decides the
 result, so the cache can tell fields computed with other settings apart. A
-learned backend (a RAFT-style network) fits the same shape: its factory
-takes the user's checkpoint path as a parameter, and ``params`` names the
-checkpoint by its content hash; `register_backend` adds it by name.
+learned backend (``raft``, `bevmod_flow.raft`) also takes a weights file,
+a device and a batch size, which `FlowConfig` carries beside the
+parameters: ``params`` names the weights by their SHA-256, not by path, so
+the file may move. A backend may also have ``flow_batch(prevs, nexts)``,
+which the stage calls with the pairs of a segment, and ``max_workers``.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Protocol
 
 import cv2
@@ -202,24 +205,35 @@ def _resolve(
 
 @dataclass(frozen=True)
 class BackendEntry:
-    """How to make a backend by name: ``make(preset, **overrides)``, its presets and the default one."""
+    """How to make a backend by name: ``make(preset, **overrides)``, its presets and the default one.
+
+    A ``learned`` one's ``make`` also takes ``weights``, ``device`` and ``batch``.
+    """
 
     make: Callable[..., FlowBackend]
     presets: tuple[str, ...]
     default_preset: str
+    learned: bool = False
 
 
 BACKENDS: dict[str, BackendEntry] = {}
 
 
 def register_backend(
-    name: str, make: Callable[..., FlowBackend], presets: tuple[str, ...], default_preset: str
+    name: str, make: Callable[..., FlowBackend], presets: tuple[str, ...], default_preset: str, learned: bool = False
 ) -> None:
-    BACKENDS[name] = BackendEntry(make, presets, default_preset)
+    BACKENDS[name] = BackendEntry(make, presets, default_preset, learned)
+
+
+def _make_raft(preset: str, **options: Any) -> FlowBackend:
+    from bevmod_flow.raft import RAFTFlow  # torch is imported by the RAFT backend only
+
+    return RAFTFlow(preset, **options)
 
 
 register_backend(DISFlow.name, DISFlow, tuple(DISFlow.PRESETS), DISFlow.DEFAULT_PRESET)
 register_backend(FarnebackFlow.name, FarnebackFlow, tuple(FarnebackFlow.PRESETS), FarnebackFlow.DEFAULT_PRESET)
+register_backend("raft", _make_raft, ("auto", "small", "large"), "auto", learned=True)
 DEFAULT_BACKEND = DISFlow.name
 
 
@@ -228,13 +242,18 @@ class FlowConfig:
     """What flow to compute: a backend by name, its preset (None: the backend's default) and overrides, and the scale.
 
     At ``scale`` s both images are resized to round(s·W) × round(s·H) before
-    the backend runs, so u, v are in pixels of that resized grid.
+    the backend runs, so u, v are in pixels of that resized grid. ``weights``,
+    ``device`` and ``batch`` are for a learned backend: its weights file,
+    where it runs (auto: CUDA when there is one) and the pairs per forward pass.
     """
 
     backend: str = DEFAULT_BACKEND
     preset: str | None = None
     params: Mapping[str, Any] = field(default_factory=dict)
     scale: float = 1.0
+    weights: str | None = None
+    device: str = "auto"
+    batch: int = 4
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -244,21 +263,38 @@ class FlowConfig:
 
     def make_backend(self) -> FlowBackend:
         entry = BACKENDS[self.backend]
-        return entry.make(self.preset or entry.default_preset, **self.params)
+        preset = self.preset or entry.default_preset
+        if entry.learned:
+            return entry.make(preset, **self.params, weights=self.weights, device=self.device, batch=self.batch)
+        if self.weights is not None:
+            raise ConfigError(f"flow backend {self.backend!r} takes no weights file", hint="--weights is for raft")
+        return entry.make(preset, **self.params)
 
     def make_function(self) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """``(prev_rgb, next_rgb) -> field`` at this scale, with one backend built once (what prediction calls per frame)."""
         return functools.partial(flow_at_scale, self.make_backend(), scale=self.scale)
 
     @classmethod
-    def of_cache(cls, cache_config: Mapping[str, Any]) -> FlowConfig:
+    def of_cache(
+        cls, cache_config: Mapping[str, Any], weights: str | Path | None = None, device: str = "auto"
+    ) -> FlowConfig:
         """The configuration that computes flow as a cache's was computed (its provenance ``config``, also in checkpoints).
 
-        A backend's ``params`` name its preset beside the values that decide the field.
+        A backend's ``params`` name its preset beside the values that decide the field (for a learned one, its
+        weights' SHA-256, which the file must match). ``weights``: the weights file where it is not where the cache
+        says it was (``weights_file``).
         """
         params = dict(cache_config["params"])
         preset = params.pop("preset", None)
-        return cls(backend=cache_config["backend"], preset=preset, params=params, scale=float(cache_config["scale"]))
+        weights = weights if weights is not None else cache_config.get("weights_file")
+        return cls(
+            backend=cache_config["backend"],
+            preset=preset,
+            params=params,
+            scale=float(cache_config["scale"]),
+            weights=None if weights is None else str(weights),
+            device=device,
+        )
 
 
 def field_size(image_size: tuple[int, int], scale: float) -> tuple[int, int]:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import sys
 from collections import deque
 from collections.abc import Generator, Iterable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
@@ -46,14 +47,21 @@ class SegmentWorker:
             for segment in segments:
                 start = (segment.drive, segment.frames[0] - 1)
                 prev = last if last is not None and last[0] == start else next(frames)
-                fields = []
+                pairs = []
                 for frame in segment.frames:
                     current = next(frames)
                     _check_size(segment.drive, frame, current[2], prev[2])
-                    fields.append(to_float16(self.backend(prev[1], current[1])))
+                    pairs.append((prev[1], current[1]))
                     prev = current
                 last = prev
-                yield segment, fields, prev[2]
+                yield segment, [to_float16(field) for field in self._flows(pairs)], prev[2]
+
+    def _flows(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """The fields of a segment's pairs: in batches where the backend runs them so (`RAFTFlow.flow_batch`)."""
+        flow_batch = getattr(self.backend, "flow_batch", None)
+        if flow_batch is not None:
+            return list(flow_batch([p for p, _ in pairs], [n for _, n in pairs]))
+        return [self.backend(p, n) for p, n in pairs]
 
     def _load(self, drive: str, frame: int) -> Frame:
         image = self.source.image(drive, frame)
@@ -103,6 +111,8 @@ def _start_worker(open_source: SourceOpener, config: FlowConfig) -> None:
     become_worker()
     cv2.setNumThreads(1)  # parallel across processes, not within one
     _worker = SegmentWorker(open_source, config)
+    if "torch" in sys.modules:  # a learned backend: its convolutions too
+        sys.modules["torch"].set_num_threads(1)
 
 
 def _run_segment(segment: Segment) -> Result:

@@ -123,7 +123,8 @@ def flow_cache_from(
             source_name,
             hint="flow needs drives of two or more consecutive frames with images",
         )
-    provenance = flow_provenance(backend.name, backend.params, config.scale, labels_artifact_id)
+    weights_file = str(Path(config.weights).resolve()) if config.weights is not None else None
+    provenance = flow_provenance(backend.name, backend.params, config.scale, labels_artifact_id, weights_file)
     drive_order = sorted(expected)
     mine = shard.drives({d: len(f) for d, f in expected.items()}) if shard else drive_order
     total = sum(len(expected[d]) for d in mine)
@@ -160,7 +161,7 @@ def flow_cache_from(
                 hint="run the shards that hold them (--shard K/N), or leave out --merge to compute them here",
             )
         segments = plan_segments(todo, drive_order, segment_frames)
-        workers = max(1, min(workers, len(segments) or 1))
+        workers = max(1, min(workers, len(segments) or 1, getattr(backend, "max_workers", None) or workers))
         what = f"flow ({backend.name} {backend.params['preset']}{f', shard {shard}' if shard else ''})"
         progress.start("flow", what, total)
         progress.advance("flow", len(done))
@@ -168,6 +169,8 @@ def flow_cache_from(
             progress.log(f"resuming: {len(done)} of {total} frames are in {parts.folder}")
 
         remaining = [missing]
+        computing = time.perf_counter()
+        status = getattr(progress, "status", None)  # the CLI's bars show a status line
 
         def needed(result: Result) -> int:  # the parts still to write, then (unsharded) the merged cache
             return store.field_bytes(result) * (remaining[0] + (0 if shard else sum(map(len, expected.values()))))
@@ -178,6 +181,8 @@ def flow_cache_from(
             remaining[0] -= len(result[0].frames)
             found[result[0].part_name] = [(result[0].drive, frame) for frame in result[0].frames]
             progress.advance("flow", len(result[0].frames))
+            if status is not None:
+                status("flow", f"{(missing - remaining[0]) / (time.perf_counter() - computing):.2f} pairs/s")
 
         with contextlib.closing(compute(open_source, config, segments, workers)) as results:
             store.write_parts(parts, provenance, results, needed, written)

@@ -75,6 +75,7 @@ def predict(
     runtime: str = "torch",
     exported: str | Path | None = None,
     flip_average: bool | None = None,
+    flow_weights: str | Path | None = None,
     progress: Progress | None = None,
 ) -> PredictSummary:
     """Predict every frame of ``source`` (a KITTI raw root or drive folder, or a labels MCAP) into ``out_dir``.
@@ -83,7 +84,8 @@ def predict(
     ``runtime`` "onnxruntime" or "openvino" runs the network exported to ONNX: ``exported``, a file `bevmod export`
     made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`). ``flip_average`` True
     also runs each frame's mirror image and averages the two outputs (`bevmod_model.mirror`), False does not;
-    None does what the checkpoint chose on its validation drives.
+    None does what the checkpoint chose on its validation drives. ``flow_weights``: a learned flow's weights file
+    where it is not where the training flow cache recorded it (its SHA-256 must be the one recorded).
     """
     if threshold is not None and not 0 < threshold < 1:
         raise ConfigError(f"threshold must be in (0, 1), got {threshold}")
@@ -91,7 +93,7 @@ def predict(
     if not source.exists():
         raise InputError("does not exist (expected a KITTI raw root or drive folder, or a labels MCAP)", source)
     checkpoint = load_checkpoint(checkpoint_path)
-    flow_config = _flow_config(checkpoint, progress)
+    flow_config = _flow_config(checkpoint, progress, flow_weights, device)
     predictor = Predictor(checkpoint, device, precision, flow_config.make_function() if flow_config else None,
                           threshold, runtime=runtime, exported=exported, flip_average=flip_average)  # fmt: skip
     config = checkpoint.config
@@ -164,12 +166,14 @@ def _bytes_per_frame(cells: int) -> int:
     return int(1.25 * cells) + 400
 
 
-def _flow_config(checkpoint: Checkpoint, progress: Progress) -> FlowConfig | None:
+def _flow_config(
+    checkpoint: Checkpoint, progress: Progress, weights: str | Path | None = None, device: str = "auto"
+) -> FlowConfig | None:
     """The flow the network was trained on, as its training record names it; bevmod_flow's default if unknown."""
     if checkpoint.config.motion != "flow":
         return None
     if checkpoint.record.flow_settings is not None:
-        return FlowConfig.of_cache(checkpoint.record.flow_settings)
+        return FlowConfig.of_cache(checkpoint.record.flow_settings, weights=weights, device=device)
     progress.log("the checkpoint does not say which flow it trained on: flow with bevmod_flow's default settings")
     return FlowConfig()
 
