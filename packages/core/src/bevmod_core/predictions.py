@@ -71,7 +71,9 @@ class PredictionsWriter:
         self.grid = grid
         self._provenance = provenance
         self._file = open(path, "wb")  # noqa: SIM115  # closed in __exit__
-        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+        # enable_data_crcs: the data section's CRC also covers the message indexes and the metadata, which no
+        # chunk CRC does (`bevmod info --verify` checks it).
+        self._writer = Writer(self._file, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_data_crcs=True)
         self._writer.start(profile="", library=LIBRARY)
         self._schemas: dict[type, int] = {}
         for message_class in (Grid, CompressedImage):

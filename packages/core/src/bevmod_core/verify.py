@@ -17,6 +17,7 @@ damage so that the answer names every damaged part:
 from __future__ import annotations
 
 import json
+import struct
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -80,7 +81,11 @@ def check_zip(path: Path, hint: str) -> None:
     torch does not check them when it loads. A member recorded with CRC 0 and bytes in it was written without a
     CRC (torch can be told not to compute them) and is not checked.
     """
-    if not zipfile.is_zipfile(path):
+    try:
+        is_zip = zipfile.is_zipfile(path)
+    except zipfile.BadZipFile as exc:  # its end record says something no torch archive says
+        raise DamagedArtifactError(f"damaged: {exc}", path, hint=hint) from None
+    if not is_zip:
         raise InputError("not a readable checkpoint (not the zip archive torch.save writes: damaged, or no checkpoint)",
                          path, hint=hint)  # fmt: skip
     member = "the archive's directory"
@@ -101,6 +106,7 @@ def _mcap(path: Path, result: Verified) -> None:
     from mcap.exceptions import McapError
     from mcap.reader import SeekingReader
     from mcap.stream_reader import StreamReader
+    from zstandard import ZstdError
 
     from bevmod_core.labels import DATASET_METADATA, LabelsReader
     from bevmod_core.mcapcheck import check_summary, chunk_records, metadata_json
@@ -130,7 +136,8 @@ def _mcap(path: Path, result: Verified) -> None:
         stream.seek(0)
         try:
             records = sum(1 for _ in StreamReader(stream, validate_crcs=True).records)
-        except (McapError, ValueError, EOFError, UnicodeDecodeError) as exc:
+        # What the mcap package raises for damaged bytes, its decompressors' errors included (lz4's RuntimeError)
+        except (McapError, ValueError, EOFError, UnicodeDecodeError, struct.error, RuntimeError, ZstdError) as exc:
             if not result.damage:  # a damaged chunk fails this pass too: it was named above
                 result.damage.append(f"the data section (message indexes, metadata) is damaged ({exc})")
             records = 0

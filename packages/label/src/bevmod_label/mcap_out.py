@@ -89,7 +89,9 @@ def open_part(stream: IO[bytes]) -> Writer:
 
 def merge_parts(parts: Iterable[Path], output: IO[bytes], dataset: dict[str, Any], on_part: Any = None) -> None:
     """Copy every part's schemas, channels and messages into ``output`` (zstd chunks), then the metadata."""
-    writer = Writer(output, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+    # enable_data_crcs: the data section's CRC also covers the message indexes and the metadata, which no chunk
+    # CRC does (`bevmod info --verify` checks it; readers check the indexes against the statistics).
+    writer = Writer(output, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_data_crcs=True)
     writer.start(profile="", library=LIBRARY)
     schema_ids: dict[tuple[str, str, bytes], int] = {}
     for part in parts:
