@@ -18,12 +18,14 @@ from bevmod_eval import EvalConfig
 from bevmod_model import ModelConfig, TrainingRecord, build_model, save_checkpoint
 
 DRIVES = ("2011_09_26_drive_0001_sync", "2011_09_26_drive_0002_sync")
-# Small timing runs: the figures are not asserted on, only that they are there.
-FAST = EvalConfig(speed_batch_sizes=(1, 2), speed_warmup=1, speed_iterations=1, pipeline_frames=2, shown_min_gap=3)
+# Small timing runs: the figures are not asserted on, only that they are there. In torch: what `--runtime auto`
+# chooses and scores beside is test_runtime_report.py's, and an export per checkpoint would take most of the time.
+FAST = EvalConfig(speed_batch_sizes=(1, 2), speed_warmup=1, speed_iterations=1, pipeline_frames=2, shown_min_gap=3,
+                  runtime="torch")  # fmt: skip
 # For tests about what is scored: the least timing, no predictions.mcap, one precision.
 QUICK = EvalConfig(
     speed_batch_sizes=(1,), speed_warmup=0, speed_iterations=1, pipeline_frames=1, predictions=False,
-    compare_precisions=("fp32",),
+    compare_precisions=("fp32",), runtime="torch",
 )  # fmt: skip
 # The paper's three configurations, as (motion, head, view transform).
 VARIANTS = {

@@ -37,8 +37,9 @@ def eval_checkpoints(
         str,
         typer.Option(
             "--runtime",
-            help="torch, onnxruntime or openvino for the scored and timed network (the last two export each "
-            "checkpoint to a temporary ONNX file; bevmod-model's onnx or openvino extra).",
+            help="auto (the fastest that keeps the decisions: OpenVINO fp32 on a CPU without bf16, torch elsewhere; "
+            "the report says which ran and why), torch, onnxruntime or openvino for the scored and timed network "
+            "(the last two run each checkpoint exported to ONNX, kept in the export cache).",
         ),
     ] = EvalConfig.runtime,
     threshold: Annotated[
@@ -95,11 +96,13 @@ def eval_checkpoints(
         highlight=False,
     )
     for row in report.comparison:
+        speed = report.checkpoints[row.name].speed
         pipeline = "n/a" if row.fps_pipeline is None else f"{row.fps_pipeline:.1f}"
         out.print(
             f"  {row.name} ({row.variant}): mIoU {_pct(row.mean_iou_moving_static)}, moving IoU {_pct(row.moving_iou)}"
             f", moving AP {_pct(row.moving_ap)} at threshold {row.threshold:g} (moving IoU at 0.5: "
-            f"{_pct(row.moving_iou_at_half)}), pipeline {pipeline} fps",
+            f"{_pct(row.moving_iou_at_half)}), pipeline {pipeline} fps in {speed.runtime} {speed.precision} "
+            f"({speed.runtime_why})",
             highlight=False,
             markup=False,
         )

@@ -30,10 +30,11 @@ def predict(
         str,
         typer.Option(
             "--runtime",
-            help="torch, onnxruntime or openvino: the last two run the network exported to ONNX (--onnx, else a "
-            "temporary export); they need bevmod-model's onnx or openvino extra.",
+            help="auto (the fastest that keeps the decisions: OpenVINO fp32 on a CPU without bf16, torch elsewhere), "
+            "torch, onnxruntime or openvino: the last two run the network exported to ONNX (--onnx, else an export "
+            "kept in the export cache).",
         ),
-    ] = "torch",
+    ] = "auto",
     onnx: Annotated[
         Path | None,
         typer.Option(
@@ -61,6 +62,7 @@ def predict(
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "
         f"{summary.drives} drive(s), {summary.objects} moving-object detections, {summary.frames_per_second:.1f} "
-        f"frames/s on {summary.device} ({summary.skipped} first frames without a predecessor skipped)",
+        f"frames/s on {summary.device} in {summary.runtime} ({summary.skipped} first frames without a predecessor "
+        "skipped)",
         highlight=False,
     )

@@ -63,7 +63,7 @@ from bevmod_eval.scoring import (
 from bevmod_eval.selection import CLASS_SETS, GroundTruth, choose_samples, scored_classes
 from bevmod_eval.speed import PIPELINE_STAGES, device_info, model_speed, pipeline_speed
 from bevmod_model.runtime import DEVICES, PRECISIONS, choose_device, cpu_has_bf16
-from bevmod_model.runtimes import INT8, RUNTIMES, runtime_precision
+from bevmod_model.runtimes import AUTO, INT8, RUNTIMES, choose_runtime
 
 
 @dataclass(frozen=True)
@@ -72,8 +72,9 @@ class EvalConfig:
     device: str = "auto"  # "auto" (CUDA when there is one), "cpu" or "cuda"
     precision: str = "auto"  # of the scored and timed network: "fp32", "bf16" or "auto" (bf16 where the hardware
     # computes it natively: the IoU it costs is measured in every report, beside fp32); "int8" with runtime openvino
-    runtime: str = "torch"  # of the scored and timed network: "torch", "onnxruntime" or "openvino" (exported to a
-    # temporary ONNX file, bevmod_model.runtimes); the other precisions are compared in torch
+    runtime: str = "auto"  # of the scored and timed network: "auto" (the fastest that keeps the decisions,
+    # bevmod_model.runtimes.choose_runtime), "torch", "onnxruntime" or "openvino" (the network exported to ONNX);
+    # the other precisions, and torch fp32 where another runtime scored, are compared in torch
     compare_precisions: tuple[str, ...] | None = None  # also scored, for the IoU they cost; None: fp32 and bf16 where
     # the hardware computes bf16 natively (elsewhere bf16 is emulated, slow and pointless to measure)
     calibration_frames: int = 64  # of the checkpoint's training drives, that int8 quantizes the network on
@@ -106,10 +107,10 @@ class EvalConfig:
             object.__setattr__(self, "compare_precisions", tuple(self.compare_precisions))
         if self.device not in DEVICES and not self.device.startswith("cuda:"):
             raise ConfigError(f"device {self.device!r} is not one of {', '.join(DEVICES)}")
-        if self.runtime not in RUNTIMES:
-            raise ConfigError(f"runtime {self.runtime!r} is not one of {', '.join(RUNTIMES)}")
+        if self.runtime not in (AUTO, *RUNTIMES):
+            raise ConfigError(f"runtime {self.runtime!r} is not one of {', '.join((AUTO, *RUNTIMES))}")
         if self.precision == INT8:
-            runtime_precision(self.runtime, self.precision, torch.device("cpu"))  # refused outside openvino
+            choose_runtime(self.runtime, self.precision, torch.device("cpu"))  # refused outside openvino
         elif self.precision not in PRECISIONS or any(p not in PRECISIONS for p in self.compare_precisions or ()):
             raise ConfigError(f"precisions must be among {', '.join(PRECISIONS)} (and int8 with --runtime openvino)")
         if self.calibration_frames < 1:
@@ -281,13 +282,13 @@ def _speed(
     drive = samples[0].drive
     camera = labels.camera(drive)
     P = torch.from_numpy(scale_projection(camera.P, (camera.width, camera.height), predictor.config.input_size))
-    progress.log(f"timing {item.name} on {device_info(predictor.device)['name']} ({predictor.precision})")
+    progress.log(f"timing {item.name} on {device_info(predictor.device)['name']} ({predictor.runtime_choice})")
     # Other work on the machine slows the timings; the 1-minute load average says how much there was.
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     model = model_speed(predictor, P, config.speed_batch_sizes, config.speed_warmup, config.speed_iterations)
     frames = _consecutive_frames(samples, drive, config.speed_warmup + config.pipeline_frames)
     pipeline = pipeline_speed(predictor, labels, drive, frames, config.speed_warmup)
-    return Speed(load, predictor.precision, predictor.runtime, model, pipeline)
+    return Speed(load, predictor.precision, predictor.runtime, model, pipeline, predictor.runtime_choice.why)
 
 
 def _consecutive_frames(samples: list[Sample], drive: str, wanted: int) -> list[int]:

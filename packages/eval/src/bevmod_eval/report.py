@@ -185,9 +185,10 @@ def render_markdown(report: Report) -> str:
         "## Numeric precision and flip averaging",
         "",
         "The same checkpoint on the same frames at each precision (bf16: autocast to bfloat16 with channels-last "
-        "memory; int8: quantized by NNCF in OpenVINO, calibrated on frames of its training drives), decided at the "
-        "same threshold, and where it is flip-averaged also without that, at the threshold chosen for it; IoUs in "
-        "%, and the largest difference of any probability from the first row's.",
+        "memory; int8: quantized by NNCF in OpenVINO, calibrated on frames of its training drives), and in torch "
+        "where another runtime scored, decided at the same threshold, and where it is flip-averaged also without "
+        "that, at the threshold chosen for it; IoUs in %, and the largest difference of any probability from the "
+        "first row's (the scored network).",
         "",
         _precision_table(report),
         "",
@@ -302,6 +303,12 @@ def _speed_text(report: Report) -> str:
                 ],
                 rows,
             ),
+            "",
+            *[
+                f"- `{name}` ran in {result.speed.runtime} {result.speed.precision}: {result.speed.runtime_why}."
+                for name, result in report.checkpoints.items()
+                if result.speed.runtime_why
+            ],
         ]
     )
 

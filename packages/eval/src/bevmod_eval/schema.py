@@ -114,6 +114,7 @@ class Speed:
     runtime: str
     model: dict[str, ModelSpeed]  # batch size -> speed of the network alone
     pipeline: PipelineSpeed
+    runtime_why: str = ""  # why this runtime and precision ran, in words (bevmod_model.runtimes.RuntimeChoice.why)
 
 
 # ---------------------------------------------------------------------------- per checkpoint

@@ -113,12 +113,13 @@ def calibration_frames(
 
 
 def precision_checks(item: Evaluated, precisions: tuple[str, ...], threshold: float | None) -> list[PrecisionCheck]:
-    """A second network per other precision (its own copy: channels-last conversion happens in place), and where
-    the scored one flip-averages, one without it (at the scored precision; fp32 where another runtime scored),
-    decided at the threshold chosen for that (``threshold``: the one given for all, else each setting's own). All
-    in torch."""
+    """A second network per precision other than the scored one's in torch (its own copy: channels-last conversion
+    happens in place; where another runtime scored, torch at the same precision too), and where the scored one
+    flip-averages, one without it (at the scored precision; fp32 where another runtime scored), decided at the
+    threshold chosen for that (``threshold``: the one given for all, else each setting's own). All in torch."""
     main = item.predictor
-    settings = [(precision, main.flip_average) for precision in precisions if precision != main.precision]
+    scored = (main.precision, main.runtime)
+    settings = [(precision, main.flip_average) for precision in precisions if (precision, "torch") != scored]
     if main.flip_average:
         settings.append((main.precision if main.runtime == "torch" else "fp32", False))
     checks = []

@@ -19,9 +19,11 @@ setting decides at the threshold chosen for it.
 The network runs in a runtime: ``torch`` (the checkpoint's module), or the
 network exported to ONNX and run by ``onnxruntime`` or ``openvino``
 (`bevmod_model.runtimes`; ``exported`` names a file `bevmod export` made from
-this checkpoint, else it is exported to a temporary file; ``openvino`` at
-precision ``int8`` quantizes it on the ``calibration`` batches). Every other
-step stays the same, so the runtime changes the network's arithmetic only.
+this checkpoint, else it is exported once into the export cache; ``openvino``
+at precision ``int8`` quantizes it on the ``calibration`` batches); ``auto``
+takes the fastest that keeps the decisions (`bevmod_model.runtimes.choose_runtime`),
+and ``runtime_choice`` says which ran and why. Every other step stays the
+same, so the runtime changes the network's arithmetic only.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
 from bevmod_model.mirror import check_mirrorable, flip_averaged, mirrored_inputs
 from bevmod_model.runtime import choose_device, inference, memory_format
-from bevmod_model.runtimes import Calibration, Network, open_network, runtime_precision
+from bevmod_model.runtimes import Calibration, Network, RuntimeChoice, choose_runtime, open_network
 
 FlowFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (previous RGB, RGB) -> (h, w, 2) flow
 
@@ -86,15 +88,15 @@ class Predictor:
         self.device = device if isinstance(device, torch.device) else choose_device(device)
         self.flow = flow
         self.threshold = record.threshold_for(self.flip_average) if threshold is None else threshold
-        self.runtime = runtime
+        self.runtime_choice: RuntimeChoice = choose_runtime(runtime, precision, self.device, checkpoint.config)
+        self.runtime, self.precision = self.runtime_choice.runtime, self.runtime_choice.precision
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
-        self.precision = runtime_precision(runtime, precision, self.device, checkpoint.config)
         self.memory_format = memory_format(self.device, bf16=self.precision == "bf16")
-        if runtime == "torch":
+        if self.runtime == "torch":
             net = checkpoint.model.to(self.device)
             self.net = net.to(memory_format=self.memory_format).eval()  # type: ignore[call-overload]
         else:
-            self.net = open_network(checkpoint, runtime, self.precision, self.device, exported, calibration)
+            self.net = open_network(checkpoint, self.runtime, self.precision, self.device, exported, calibration)
 
     @property
     def needs_previous(self) -> bool:

@@ -13,17 +13,27 @@ themselves. Inputs and outputs are torch tensors, so `bevmod_model.Predictor`
 keeps the one path (flow, inputs, sigmoid, IPM, threshold) for every runtime.
 The runtimes use as many threads as torch does, so that timings compare.
 
+``auto`` (`choose_runtime`) takes the fastest of them that keeps the decisions: OpenVINO fp32 on a CPU in fp32
+where OpenVINO is installed, torch everywhere else (the rule and what measured it: `choose_runtime`). A network
+that `auto` (or ``exported=None``) puts in another runtime is exported once per checkpoint and kept in the export
+cache (`cached_export`), so that a second `bevmod eval` or `bevmod predict` of it starts at once.
+
 onnxruntime, openvino and nncf are optional: ``pip install 'bevmod-model[onnx]'``,
 ``'bevmod-model[openvino]'`` or ``'bevmod-model[int8]'``; without them, asking
-for one is one line naming the extra.
+for one is one line naming the extra (the `bevmod` command installs openvino).
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
+import importlib.util
+import json
 import logging
+import os
 import tempfile
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,13 +41,23 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from bevmod_core.errors import ConfigError
+from bevmod_core.errors import BevmodError, ConfigError
+from bevmod_model import __version__
 from bevmod_model.checkpoint import Checkpoint
 from bevmod_model.config import ModelConfig
-from bevmod_model.export import INPUT_NAMES, check_export, example_inputs, export_onnx, require
+from bevmod_model.export import (
+    INPUT_NAMES,
+    ExportError,
+    check_export,
+    example_inputs,
+    export_onnx,
+    require,
+    weights_digest,
+)
 from bevmod_model.runtime import cpu_has_bf16, resolve_precision
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
+AUTO = "auto"  # `choose_runtime`'s rule
 EXTRAS = {"onnxruntime": "onnx", "openvino": "openvino"}
 INT8 = "int8"  # a precision of runtime openvino only: the network quantized after training (`quantize_int8`)
 Network = Callable[[Tensor, Tensor | None, Tensor | None], Tensor]
@@ -81,6 +101,52 @@ def runtime_precision(runtime: str, precision: str, device: torch.device, config
     return resolved
 
 
+@dataclass(frozen=True)
+class RuntimeChoice:
+    """Where a network runs: the runtime, its precision (resolved), and why, in words for a report."""
+
+    runtime: str
+    precision: str
+    why: str
+
+    def __str__(self) -> str:
+        return f"{self.runtime} {self.precision} ({self.why})"
+
+
+def choose_runtime(
+    runtime: str, precision: str, device: torch.device, config: ModelConfig | None = None
+) -> RuntimeChoice:
+    """The runtime and precision for ``runtime`` (``auto`` or one of `RUNTIMES`) at ``precision`` on ``device``.
+
+    ``auto`` takes the fastest runtime installed that keeps the decisions (benchmarks/bench_speed.py measures
+    every path of every variant at batch 1 and 16, the tiny and the paper's sizes, docs/speed.md):
+
+    - int8 (asked for) runs in OpenVINO, the only runtime that has it.
+    - On CUDA: torch (OpenVINO runs on the CPU here; ONNX Runtime's CUDA provider was never measured faster).
+    - bf16 (``auto`` on a CPU or GPU with native bf16, or asked for): torch, bf16 autocast + channels-last, which
+      keeps the view transforms' geometry in float32. OpenVINO's bf16 computes that geometry in bf16 too (refused
+      for ipm and lift, `GEOMETRIC_VIEWS`) and was never scored against fp32 on held-out drives for the others.
+    - fp32 on a CPU: OpenVINO fp32 where it is installed, else torch. OpenVINO fp32 computes every layer in f32
+      (decisions as torch's, within float rounding) and was the fastest fp32 path for every variant, size and
+      batch measured on AVX2 cores; ONNX Runtime was slower than OpenVINO everywhere and than torch in some.
+    """
+    if runtime != AUTO:
+        return RuntimeChoice(runtime, runtime_precision(runtime, precision, device, config), f"--runtime {runtime}")
+    if precision == INT8:
+        resolved = runtime_precision("openvino", precision, device, config)
+        return RuntimeChoice("openvino", resolved, "auto: --precision int8 runs in OpenVINO only")
+    resolved = resolve_precision(precision, device)
+    if device.type != "cpu":
+        return RuntimeChoice("torch", resolved, f"auto: torch on {device.type} (OpenVINO runs on the CPU only)")
+    if resolved == "bf16":
+        why = "bf16 is native on this CPU" if precision == AUTO else "bf16 was asked for"
+        return RuntimeChoice("torch", "bf16", f"auto: {why}, and torch's autocast keeps the geometry in float32")
+    if importlib.util.find_spec("openvino") is None or importlib.util.find_spec("onnxscript") is None:
+        why = "auto: OpenVINO, the fastest fp32 path on a CPU, is not installed (pip install 'bevmod-model[openvino]')"
+        return RuntimeChoice("torch", "fp32", why)
+    return RuntimeChoice("openvino", "fp32", "auto: the fastest fp32 path on a CPU (docs/speed.md), every layer in f32")
+
+
 def open_network(
     checkpoint: Checkpoint,
     runtime: str,
@@ -112,10 +178,58 @@ def open_network(
     if exported is not None:
         check_export(exported, checkpoint)
         return make(Path(exported))
+    cached = cached_export(checkpoint)
+    if cached is not None:
+        return make(cached)
     with tempfile.TemporaryDirectory(prefix="bevmod-export-") as folder:
         path = Path(folder) / "model.onnx"
         export_onnx(checkpoint, path)
         return make(path)
+
+
+def export_cache() -> Path | None:
+    """The folder of `cached_export`: ``$BEVMOD_CACHE/exports``, else ``$XDG_CACHE_HOME/bevmod/exports`` or
+    ``~/.cache/bevmod/exports``; ``BEVMOD_CACHE`` empty turns the cache off (None)."""
+    root = os.environ.get("BEVMOD_CACHE")
+    if root == "":
+        return None
+    if root is None:
+        root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "bevmod")
+    return Path(root) / "exports"
+
+
+def cached_export(checkpoint: Checkpoint) -> Path | None:
+    """``checkpoint``'s network exported to ONNX in the export cache (made there the first time, tens of seconds);
+    None where there is no cache or it cannot be written (the caller exports to a temporary file then).
+
+    The file is named after the weights, the configuration, the threshold and the versions of bevmod-model and
+    torch that export it, so another checkpoint or another exporter never finds it; it is still checked
+    against the checkpoint (`check_export`) before use, and made anew where it is not this checkpoint's.
+    """
+    folder = export_cache()
+    if folder is None:
+        return None
+    key = hashlib.sha256(
+        json.dumps(
+            [weights_digest(checkpoint.model), checkpoint.config.to_dict(), repr(checkpoint.record.threshold),
+             __version__, torch.__version__],
+            default=str,
+        ).encode()
+    ).hexdigest()[:32]  # fmt: skip
+    path = folder / f"{key}.onnx"
+    if path.is_file():
+        try:
+            check_export(path, checkpoint)
+            return path
+        except BevmodError:  # a file cut short or of another checkpoint: made anew below
+            pass
+    try:
+        export_onnx(checkpoint, path)
+    except (BevmodError, OSError) as exc:
+        if isinstance(exc, ExportError):
+            raise
+        return None  # an unwritable cache is no reason to fail: the caller exports to a temporary file
+    return path
 
 
 def finite(logits: Tensor) -> Tensor:

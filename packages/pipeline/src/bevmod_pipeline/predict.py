@@ -57,6 +57,7 @@ class PredictSummary:
     objects: int  # moving-object detections over all frames
     seconds: float
     device: str
+    runtime: str = ""  # the runtime and precision that ran, and why (bevmod_model.runtimes.RuntimeChoice)
 
     @property
     def frames_per_second(self) -> float:
@@ -72,7 +73,7 @@ def predict(
     threshold: float | None = None,
     device: str = "auto",
     precision: str = "auto",
-    runtime: str = "torch",
+    runtime: str = "auto",
     exported: str | Path | None = None,
     flip_average: bool | None = None,
     flow_weights: str | Path | None = None,
@@ -82,7 +83,8 @@ def predict(
 
     ``threshold`` None decides at the checkpoint's own threshold (chosen on its validation drives).
     ``runtime`` "onnxruntime" or "openvino" runs the network exported to ONNX: ``exported``, a file `bevmod export`
-    made from this checkpoint, or a temporary export when None (`bevmod_model.runtimes`). ``flip_average`` True
+    made from this checkpoint, or the export cache's when None (`bevmod_model.runtimes`); "auto" the fastest runtime
+    that keeps the decisions (`bevmod_model.runtimes.choose_runtime`). ``flip_average`` True
     also runs each frame's mirror image and averages the two outputs (`bevmod_model.mirror`), False does not;
     None does what the checkpoint chose on its validation drives. ``flow_weights``: a learned flow's weights file
     where it is not where the training flow cache recorded it (its SHA-256 must be the one recorded).
@@ -153,7 +155,8 @@ def predict(
         if counts["frames"] == 0:  # inside the block: the empty files are not renamed into place
             raise InputError("no frame could be predicted (each needs an image and, with motion input, its "
                              "predecessor)", source)  # fmt: skip
-    return PredictSummary(out_dir, seconds=time.perf_counter() - started, device=str(predictor.device), **counts)
+    return PredictSummary(out_dir, seconds=time.perf_counter() - started, device=str(predictor.device),
+                          runtime=str(predictor.runtime_choice), **counts)  # fmt: skip
 
 
 def _bytes_per_frame(cells: int) -> int:
