@@ -10,7 +10,7 @@ import pytest
 from flow_frames import DyingTexture, SlidingTexture
 from test_stage import assert_same_cache, run
 
-from bevmod_core.errors import ConfigError, InputError
+from bevmod_core.errors import ConfigError, InputError, WorkerDiedError
 from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.parts import PartsFolder
 from bevmod_flow import FlowConfig, Shard
@@ -115,10 +115,10 @@ def test_the_parts_of_other_shards_are_left_alone(tmp_path: Path):
 
 def test_a_worker_killed_by_the_system_is_one_line_naming_its_drive_and_the_finished_parts_stay(tmp_path):
     out = tmp_path / "flow.h5"
-    with pytest.raises(InputError) as caught:
+    with pytest.raises(WorkerDiedError) as caught:
         run(out, source=DyingTexture, workers=2, segment_frames=2)
     line = caught.value.one_line()
-    assert "a flow worker process died" in line and "rerun to resume" in line and "\n" not in line
+    assert "a worker process died" in line and "rerun to resume" in line and "\n" not in line
     assert "drive 2011_09_26_drive_000" in line and not out.exists()
     summary = run(out)  # the same frames from a source that does not die: the finished parts are reused
     assert summary.reused > 0

@@ -18,7 +18,7 @@ from bevmod_core.errors import BevmodError, ConfigError, InputError
 from bevmod_core.labels import LabelsReader
 from bevmod_core.parts import PartsFolder
 from bevmod_core.progress import NullProgress
-from bevmod_core.testing import small_filesystem
+from bevmod_core.testing import normalised_mcap, small_filesystem
 from bevmod_label import label_kitti
 
 DRIVE = "2011_09_26_drive_0001_sync"
@@ -47,7 +47,7 @@ class Logged(NullProgress):
 
 def normalised(path: Path) -> bytes:
     """The file's bytes with its creation time blanked: the one field that differs between two identical runs."""
-    return re.sub(rb'"created_utc": "[^"]*"', b'"created_utc": "-"', path.read_bytes())
+    return normalised_mcap(path)
 
 
 def finished_parts(out: Path) -> list[str]:
@@ -115,8 +115,8 @@ def test_kill_9_of_a_worker_is_one_line_naming_its_drive_and_the_rerun_reuses_th
     assert process.returncode == 1, stderr
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), stderr
-    assert f"a worker process died while labelling drive {drive} (killed by SIGKILL" in lines[0]
-    assert lines[0].count("_sync (") == 1  # the other worker, ended by the executor, is not blamed
+    assert f"{drive}: a worker process died (killed by SIGKILL" in lines[0] and "while labelling this drive" in lines[0]
+    assert lines[0].count("_sync") == 1  # the other worker, ended by the executor, is not blamed
     assert "labels.mcap.parts/ and reused by a rerun" in lines[0]
     assert not out.exists()
     kept = finished_parts(out)

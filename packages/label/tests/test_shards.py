@@ -3,7 +3,6 @@ the artifact of one unsharded run (same artifact_id, same bytes but for the crea
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +10,7 @@ import pytest
 
 from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.shards import Shard
+from bevmod_core.testing import normalised_mcap
 from bevmod_label import label_kitti
 from bevmod_label.shards import shard_drives
 
@@ -28,7 +28,7 @@ class FakeDrive:
 
 
 def normalised(path: Path) -> bytes:
-    return re.sub(rb'"created_utc": "[^"]*"', b'"created_utc": "-"', path.read_bytes())
+    return normalised_mcap(path)
 
 
 # The split rule itself is tested in packages/core/tests/test_shards.py.

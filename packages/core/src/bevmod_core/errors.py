@@ -45,3 +45,7 @@ class StaleArtifactError(BevmodError):
 
 class DamagedArtifactError(InputError):
     """An artifact's bytes are not those it was written with (a checksum, a CRC or its own structure says so)."""
+
+
+class WorkerDiedError(BevmodError):
+    """A worker process died (the out-of-memory killer, kill -9) while doing a job; what it finished is kept."""

@@ -26,9 +26,10 @@ JSON_KEY, CRC_KEY = "json", "json_crc32"
 
 
 def metadata_record(document: dict[str, Any]) -> dict[str, str]:
-    """The map of a bevmod metadata record: the JSON and its CRC-32 (decimal), for `metadata_json` to check."""
+    """The map of a bevmod metadata record: the JSON and its CRC-32 (8 hex digits, so that two runs that differ
+    in their creation time alone lay out their files alike), for `metadata_json` to check."""
     text = json.dumps(document, sort_keys=True)
-    return {JSON_KEY: text, CRC_KEY: str(zlib.crc32(text.encode()))}
+    return {JSON_KEY: text, CRC_KEY: f"{zlib.crc32(text.encode()):08x}"}
 
 
 def metadata_json(record: dict[str, str], name: str, path: Path, hint: str) -> dict[str, Any]:
@@ -40,7 +41,7 @@ def metadata_json(record: dict[str, str], name: str, path: Path, hint: str) -> d
     if text is None:
         raise DamagedArtifactError(f"damaged: the '{name}' metadata record has no JSON", path, hint=hint)
     crc = record.get(CRC_KEY)
-    if crc is not None and (not crc.isdigit() or int(crc) != zlib.crc32(text.encode())):
+    if crc is not None and crc != f"{zlib.crc32(text.encode()):08x}":
         raise DamagedArtifactError(
             f"damaged: the '{name}' metadata does not match the checksum recorded when it was written", path, hint=hint
         )

@@ -50,3 +50,17 @@ def small_filesystem(size_bytes: int) -> Iterator[Path]:
         except CannotMountError as exc:
             pytest.skip(str(exc))
         yield folder
+
+
+def normalised_mcap(path: Path) -> bytes:
+    """A bevmod MCAP's bytes with its creation time blanked, and the checksums that cover it: the fields that
+    differ between two identical runs (the metadata's ``json_crc32`` and the data section's CRC)."""
+    import re
+    import struct
+
+    data = bytearray(Path(path).read_bytes())
+    (summary_start,) = struct.unpack_from("<Q", data, len(data) - 8 - 20)
+    if summary_start >= 13 and data[summary_start - 13] == 0x0F:  # the DataEnd record just before the summary
+        data[summary_start - 4 : summary_start] = b"----"
+    text = re.sub(rb"(json_crc32\x08\x00\x00\x00)[0-9a-f]{8}", rb"\g<1>--------", bytes(data))
+    return re.sub(rb'"created_utc": "[^"]*"', b'"created_utc": "-"', text)

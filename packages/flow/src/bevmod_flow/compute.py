@@ -9,19 +9,18 @@ for its frames when a core is free.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 import sys
 from collections import deque
 from collections.abc import Generator, Iterable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import Future, ThreadPoolExecutor
+from functools import partial
 
-import cv2
 import numpy as np
 
 from bevmod_core.errors import InputError
 from bevmod_core.flowcache import to_float16
-from bevmod_core.workers import become_worker
+from bevmod_core.pool import Jobs, Worker, imap_jobs
+from bevmod_core.progress import NullProgress, Progress
 from bevmod_flow.backends import FlowConfig, prepare_frame
 from bevmod_flow.plan import Segment, SourceOpener
 
@@ -103,20 +102,18 @@ def _check_size(drive: str, frame: int, size: tuple[int, int], prev_size: tuple[
         )
 
 
-_worker: SegmentWorker | None = None
+_worker: SegmentWorker | None = None  # each worker process's own
 
 
 def _start_worker(open_source: SourceOpener, config: FlowConfig) -> None:
     global _worker
-    become_worker()
-    cv2.setNumThreads(1)  # parallel across processes, not within one
     _worker = SegmentWorker(open_source, config)
-    if "torch" in sys.modules:  # a learned backend: its convolutions too
+    if "torch" in sys.modules:  # a learned backend: its convolutions too (the pool sets OpenCV's threads)
         sys.modules["torch"].set_num_threads(1)
 
 
-def _run_segment(segment: Segment) -> Result:
-    assert _worker is not None, "the pool initializer did not run"
+def _run_segment(segment: Segment, progress: Progress) -> Result:
+    assert _worker is not None, "the pool's worker start did not run"
     with contextlib.closing(_worker.run([segment])) as results:
         return next(results)
 
@@ -124,31 +121,23 @@ def _run_segment(segment: Segment) -> Result:
 def compute(
     open_source: SourceOpener, config: FlowConfig, segments: list[Segment], workers: int
 ) -> Generator[Result, None, None]:
-    """Fields of each segment, in the order they finish: in this process for one worker, else in a pool."""
+    """Fields of each segment, in the order they finish: in this process for one worker, else in worker processes
+    (`bevmod_core.pool`), each with its own frame source and backend."""
     if not segments:
         return
-    if workers == 1:
+    if workers == 1:  # one worker runs the segments in order, decoding a frame shared by two segments once
         worker = SegmentWorker(open_source, config)
         try:
             yield from worker.run(segments)
         finally:
             worker.close()
         return
-    # spawn: the parent may hold threads (progress bars, OpenCV), which fork would copy mid-state. An executor,
-    # not a Pool: a worker that dies or fails to start breaks it with an error instead of being replaced forever.
-    context = multiprocessing.get_context("spawn")
-    executor = ProcessPoolExecutor(workers, context, initializer=_start_worker, initargs=(open_source, config))
-    try:
-        futures = {executor.submit(_run_segment, segment): segment for segment in segments}
-        for future in as_completed(futures):
-            try:
-                yield future.result()
-            except BrokenProcessPool:
-                segment = futures[future]
-                raise InputError(
-                    f"a flow worker process died (killed by the system, out of memory?) with drive {segment.drive}"
-                    f" frames {segment.frames[0]}-{segment.frames[-1]} among the work in flight",
-                    hint="the finished parts are kept: rerun to resume, with fewer --workers if memory is short",
-                ) from None
-    finally:
-        executor.shutdown(wait=True, cancel_futures=True)
+    computing = Jobs(
+        where=lambda segment: f"drive {segment.drive} frames {segment.frames[0]}-{segment.frames[-1]}",
+        doing="computing the flow of",
+        noun="segment",
+        hint="the finished parts are kept: rerun to resume, with fewer --workers if memory is short",
+    )
+    start = Worker(start=partial(_start_worker, open_source, config))
+    for _, result in imap_jobs(_run_segment, segments, workers, NullProgress(), computing, start):
+        yield result
