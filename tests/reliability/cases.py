@@ -1,37 +1,33 @@
-"""Does every stage keep its reliability promises? Each case through the `bevmod` command, in a subprocess.
+"""The cases of the reliability suite: does every stage keep its promises? Each through the `bevmod` command, in a
+subprocess; test_promises.py runs each as a test (marked ``reliability`` and ``slow``)::
 
-    python benchmarks/reliability.py               # every case, in a temporary folder (about 10 minutes on 2 cores)
-    python benchmarks/reliability.py -k train      # the cases whose stage or text holds "train"
-    python benchmarks/reliability.py --keep DIR    # work in DIR and leave it there
+    pytest tests/reliability -m reliability                 # every case (about 10 minutes on 2 cores)
+    pytest tests/reliability -m reliability -k train         # the cases whose stage or text holds "train"
 
-On a fresh clone, after installing the packages (README). It makes two small
-synthetic drives (`bevmod synth OUT --drives 2 --frames 8 --size 248x75`),
-labels them, computes their flow and trains a one-epoch `tiny` run: the
-inputs every case starts from. Then, stage by stage: bad inputs, bad options,
-damaged artifacts, kill -9 at a phase and the rerun or resume, a full disk,
-a second run on the same output, an output that is a file or on a read-only
-file system. A user error must be one line starting with ``error:``, exit 1,
-no traceback; a killed or failed run must leave nothing a later stage takes
-as complete, and its rerun (or ``--resume``) must finish.
+It makes two small synthetic drives (`bevmod synth OUT --drives 2 --frames 8
+--size 248x75`), labels them, computes their flow and trains a one-epoch
+`tiny` run: the inputs every case starts from. Then, stage by stage: bad
+inputs, bad options, damaged artifacts, kill -9 at a phase and the rerun or
+resume, a full disk, a second run on the same output, an output that is a
+file or on a read-only file system. A user error must be one line starting
+with ``error:``, exit 1, no traceback; a killed or failed run must leave
+nothing a later stage takes as complete, and its rerun (or ``--resume``) must
+finish.
 
 Full disks and read-only places are small tmpfs mounts (root, or a user
 allowed to mount); where mounting is refused those cases are skipped, with
-the reason. Seeing a run hold its lock reads /proc/locks (Linux). Prints each
-case, then "N of M cases held"; the exit code is the number that did not.
+the reason. Seeing a run hold its lock reads /proc/locks (Linux).
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import hashlib
 import os
-import platform
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -237,11 +233,9 @@ def setup(work: Work) -> None:
     for made, step in steps:
         if made.exists():
             continue
-        started = time.perf_counter()
         result = bevmod(*step)
         if result.returncode:
-            sys.exit(f"setup failed: bevmod {' '.join(map(str, step))}: {last_lines(result.stderr, 5)}")
-        print(f"  setup: bevmod {step[0]} ({time.perf_counter() - started:.0f} s)", flush=True)
+            raise RuntimeError(f"setup failed: bevmod {' '.join(map(str, step))}: {last_lines(result.stderr, 5)}")
 
 
 CASES: list[tuple[str, str, Callable[[Work], None]]] = []
@@ -711,49 +705,3 @@ def _(work: Work) -> None:
     marker = folder / "it-ran"
     one_line(bevmod("info", malicious_checkpoint(folder / "trap.pt", marker)), "trap.pt")
     check(not marker.exists(), "the pickle's command ran")
-
-
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("-k", default="", help="only the cases whose stage or text holds this")
-    parser.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
-    args = parser.parse_args()
-    chosen = [c for c in CASES if args.k.lower() in f"{c[0]}: {c[1]}".lower()]
-    root = args.keep or Path(tempfile.mkdtemp(prefix="bevmod-reliability-"))
-    root.mkdir(parents=True, exist_ok=True)
-    print(f"bevmod reliability: {len(chosen)} cases in {root}")
-    print(
-        f"  {platform.platform()}, {os.cpu_count()} CPUs, python {platform.python_version()}, as uid {os.getuid()}, load {os.getloadavg()[0]:.1f}"
-    )
-    work = Work(root)
-    started = time.perf_counter()
-    setup(work)
-    held, failed, skipped = 0, [], []
-    for stage, text, fn in chosen:
-        begun = time.perf_counter()
-        try:
-            fn(work)
-        except BrokenPromiseError as exc:
-            failed.append(f"{stage}: {text}: {exc}")
-            print(f"  NOT HELD {stage}: {text}\n           {exc}", flush=True)
-        except CannotRunHereError as exc:
-            skipped.append(f"{stage}: {text}: {exc}")
-            print(f"  skipped  {stage}: {text} ({exc})", flush=True)
-        else:
-            held += 1
-            print(f"  held     {stage}: {text} ({time.perf_counter() - begun:.0f} s)", flush=True)
-    ran = len(chosen) - len(skipped)
-    print(
-        f"\n{held} of {ran} cases held"
-        + (f" ({len(skipped)} skipped)" if skipped else "")
-        + f", in {(time.perf_counter() - started) / 60:.1f} minutes"
-    )
-    for line in failed:
-        print(f"  not held: {line}")
-    if args.keep is None:
-        shutil.rmtree(root, ignore_errors=True)
-    return len(failed)
-
-
-if __name__ == "__main__":
-    sys.exit(main())
