@@ -112,6 +112,15 @@ def speed(backend: Any, pairs: list[tuple[np.ndarray, np.ndarray]], batch: int =
     return 1 / statistics.median(times)
 
 
+def cpu() -> str:
+    """The cores and CPU model, with its vector extensions that matter here (for the table's closing line)."""
+    with open("/proc/cpuinfo") as f:
+        info = f.read()
+    model = next((line.split(":", 1)[1].strip() for line in info.splitlines() if line.startswith("model name")), "?")
+    flags = [flag for flag in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f" {flag}" in info]
+    return f"{os.cpu_count()} cores of an {model} ({', '.join(flags) or 'no AVX2'})"
+
+
 def background_study() -> bool:
     return subprocess.run(["pgrep", "-f", "repro-venv"], capture_output=True).returncode == 0
 
@@ -122,6 +131,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=11, help="frames per synthetic drive")
     parser.add_argument("--weights", type=Path, default=SHARED / "flow-weights" / "raft-small.pth")
     parser.add_argument("--speed-pairs", type=int, default=8, help="synthetic pairs timed per size")
+    parser.add_argument("--precision-pairs", type=int, default=0, help="synthetic pairs also scored in bf16")
     parser.add_argument("--out", type=Path, default=None, help="write the figures as JSON (docs/results/flow.json)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
@@ -183,6 +193,7 @@ def main() -> None:
         "bevmod_version": __version__,
         "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_line,
+        "cpu": cpu(),
         "background_study_running": background_study(),
         "load_after": load(),
         "command": "python benchmarks/bench_flow_quality.py" + (f" --out {args.out}" if args.out else ""),
@@ -195,7 +206,26 @@ def main() -> None:
     }  # fmt: skip
     if args.out:
         args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.weights.is_file():
+        result["precision_cost"] = precision_cost(args.weights, middlebury, synthetic[: args.precision_pairs])
+        if args.out:
+            args.out.write_text(json.dumps(result, indent=2) + "\n")
+    if args.out:
         print(f"wrote {args.out}")
+
+
+def precision_cost(weights: Path, middlebury: list[Pair], synthetic: list[Pair]) -> dict[str, Any]:
+    """RAFT's EPE in bf16 beside fp32 on the same pairs: what the precision costs where it pays (a GPU; on a CPU
+    without native bf16 it is only much slower, so few pairs)."""
+    cost: dict[str, Any] = {"synthetic_pairs": len(synthetic)}
+    for precision in ("fp32", "bf16"):
+        config = FlowConfig(backend="raft", weights=str(weights), device="cpu", params={"precision": precision})
+        backend = config.make_backend()
+        cost[precision] = {"rubberwhale": quality(backend, middlebury)}
+        if synthetic:
+            cost[precision]["synthetic"] = quality(backend, synthetic)
+        print(f"raft small {precision}: {cost[precision]}", flush=True)
+    return cost
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ from bevmod_core.provenance import make_provenance
 LAYOUT = "bevmod.flow_cache/2"
 OLD_LAYOUTS = {"bevmod.flow_cache/1": "without per-field checksums"}
 FLOW_DTYPE = np.float16
-# No filter, chosen with benchmarks/bench_flow.py (table in packages/flow/README.md): on 1242x375
+# No filter, chosen with benchmarks/bench_flow.py (table in docs/flow.md): on 1242x375
 # fields, shuffle+gzip 4 stores 57 % of the bytes but costs 8 ms of CPU per read instead of 1.6 ms
 # (and 27 ms per write); shuffle+lzf stores 64 % and reads as slowly. The cache is read every epoch.
 # Unfiltered chunks are also what the CRC covers and what the reader reads directly.

@@ -62,7 +62,7 @@ class DISFlow:
     ``ultrafast``, ``fast`` and ``medium`` are OpenCV's own presets, written
     out. ``tuned`` is medium with 40 instead of 25 gradient-descent steps per
     patch, which the large displacements of driving need: chosen on synthetic
-    drives (``benchmarks/bench_flow_quality.py``, the table in the README), it
+    drives (``benchmarks/bench_flow_quality.py``, the table in docs/flow.md), it
     lowers the error there for about a tenth more time and keeps medium's on
     Middlebury.
     """
