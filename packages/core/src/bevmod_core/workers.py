@@ -1,8 +1,8 @@
-"""What every stage's worker processes share: how many to run, how a worker behaves, how to say how one died.
+"""What every stage's worker processes share: how many to run, how a worker behaves, how to say how one died,
+and how a user error raised in one reaches the user.
 
-The stages (label, flow, synth) run their workers in a spawn
-`ProcessPoolExecutor`, each with its own jobs and messages; the parts here are
-those that do not depend on the job. A worker ignores Ctrl-C (the parent
+The stages run their workers in `bevmod_core.pool`; training and evaluation
+read samples in torch DataLoader workers. A worker ignores Ctrl-C (the parent
 handles it and ends the pool) and leaves by itself when the parent dies, so a
 ``kill -9`` of the parent leaves no orphan working on.
 """
