@@ -33,7 +33,11 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
-from bench_flow import load, machine
+
+try:
+    from bench_flow import load, machine
+except ModuleNotFoundError:  # run as `python -m benchmarks.bench_flow_quality` from the repository root
+    from benchmarks.bench_flow import load, machine
 
 from bevmod_core import __version__
 from bevmod_flow import BACKENDS, FlowConfig, read_flo
