@@ -622,6 +622,25 @@ def _(work: Work) -> None:
     check(not marker.exists(), "the pickle's command ran")
 
 
+@case("eval", "a labels MCAP or a checkpoint with one byte changed: one line naming the damage; no report written")
+def _(work: Work) -> None:
+    from mcap.reader import make_reader
+
+    folder = work.folder()
+    with open(work.labels, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[-1]  # the last drive's frames: the validation drive
+    labels = bytearray(work.labels.read_bytes())
+    labels[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
+    damaged = folder / "labels.mcap"
+    damaged.write_bytes(labels)
+    one_line(bevmod(*work.eval(folder / "r", labels=damaged)), "labels.mcap", "damaged", "chunk", "bevmod label")
+    checkpoint = bytearray(work.checkpoint.read_bytes())
+    checkpoint[len(checkpoint) // 2] ^= 0xFF  # inside the weights
+    (folder / "best.pt").write_bytes(checkpoint)
+    one_line(bevmod(*work.eval(folder / "r2", folder / "best.pt")), "best.pt", "damaged")
+    check(not (folder / "r" / "report.json").exists() and not (folder / "r2" / "report.json").exists(), "a report")
+
+
 @case("eval", "labels the flow cache was not made from, --threshold 2: one line each")
 def _(work: Work) -> None:
     folder = work.folder()
