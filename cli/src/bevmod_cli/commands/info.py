@@ -16,7 +16,11 @@ from bevmod_core.verify import verify
 
 def info(
     path: Annotated[
-        Path, typer.Argument(help="A KITTI raw root (or drive folder), a labels .mcap, a flow .h5 or a checkpoint.")
+        Path,
+        typer.Argument(
+            help="A KITTI raw root (or drive folder), a labels .mcap, a flow .h5 or a checkpoint; with --verify, "
+            "also a run, report or demo folder."
+        ),
     ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the description as JSON.")] = False,
     check: Annotated[
