@@ -29,6 +29,7 @@ from bevmod_label import label_kitti
 from bevmod_model import ModelConfig, build_model, load_checkpoint, save_checkpoint
 from bevmod_synth import SynthConfig, generate
 
+pytestmark = pytest.mark.slow  # the artifacts take about 15 s to make, then each test a few seconds
 OFFSETS = 160  # per artifact, spread evenly over the file, and the last bytes (footers, summaries) densely
 
 
@@ -125,7 +126,6 @@ def _equal(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kind", "read"),
     [("labels", read_labels), ("flow", read_flow), ("checkpoint", read_checkpoint)],
@@ -137,7 +137,6 @@ def test_a_damaged_byte_is_an_error_or_changes_nothing(artifacts, tmp_path, kind
     assert len(outcomes["error"]) > 0.8 * sum(map(len, outcomes.values())), outcomes["same"]
 
 
-@pytest.mark.slow
 def test_every_damaged_byte_of_a_predictions_mcap_is_found(artifacts, tmp_path):
     outcomes = damage_outcomes(artifacts["predictions"], read_predictions, tmp_path)
     # Every byte of an MCAP is its magic or lies under a CRC (a chunk's, the data section's, the summary's).
