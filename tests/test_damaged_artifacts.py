@@ -29,7 +29,7 @@ from bevmod_label import label_kitti
 from bevmod_model import ModelConfig, build_model, load_checkpoint, save_checkpoint
 from bevmod_synth import SynthConfig, generate
 
-pytestmark = pytest.mark.slow  # the artifacts take about 15 s to make, then each test a few seconds
+pytestmark = pytest.mark.slow  # the session's artifacts are made by synth, label, flow and eval
 OFFSETS = 160  # per artifact, spread evenly over the file, and the last bytes (footers, summaries) densely
 
 
