@@ -8,6 +8,14 @@ the source drives and the statistics. Because each drive has its own
 channels and a drive's timestamps strictly increase, the MCAP's own message
 indexes locate any (drive, frame) without decompressing a chunk; the reader
 builds that index on open and then decodes only the chunk that is asked for.
+
+Nothing damaged is read silently (`DamagedArtifactError`, one line naming
+the chunk and the frame asked for): the summary is checked against the
+footer's CRC on open, the message indexes (which have no checksum) against
+the summary's message counts and against each other, every chunk against its
+CRC when it is decompressed, every message against the index entry that found
+it, and the metadata against the CRC its writer recorded
+(`bevmod_core.mcapcheck`).
 """
 
 from __future__ import annotations
