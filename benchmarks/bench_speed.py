@@ -1,46 +1,65 @@
-"""Every speed ratio of issue 13 in one run, side by side, with the machine and the load average beside each figure.
+"""Every speed ratio in one run, side by side, with the machine and the load average beside each figure.
 
-    python benchmarks/bench_speed.py            # the paper's network at 832x256, batch 1 and 16; the tiny training
-                                                # step; the flow stage against the bare DIS call (about 30 min, 2 cores)
-    python benchmarks/bench_speed.py --quick    # a smoke run of every path on a narrow network (a few minutes)
-    python benchmarks/bench_speed.py --no-compile --no-flow
+    python benchmarks/bench_speed.py --json docs/results/speed.json
+                                                # the defaults of every variant, the training step, the flow stage
+    python benchmarks/bench_speed.py --quick    # a smoke run: the tiny networks, batch 1 and 2, one round
+    python benchmarks/bench_speed.py --rounds 2 --no-train --sizes tiny paper
 
-1. The paper's network (RGB + flow, learned view transform, 832x256, random
-   weights) through `bevmod_model.Predictor.network`, the call `bevmod eval`
-   times (inputs to probabilities): torch fp32 eager (channels-last maps on a
-   CPU, as `bevmod eval` runs it) and the same in NCHW; bf16 autocast alone;
-   bf16 autocast + channels_last (`--precision bf16`); torch.compile of both
-   where it works on this CPU; the network exported to ONNX (`bevmod export`)
-   in ONNX Runtime fp32 and OpenVINO fp32, bf16 and int8 (`--runtime`; int8
-   calibrated on random inputs here: its IoU cost is `bevmod eval`'s). Each
-   figure is the median of ``--rounds`` rounds taken in turns (others' load
-   on a shared machine then blurs all alike), each the best of a few passes
-   after a warm-up; the ratio is against fp32 eager of the same round set, and
-   the largest probability difference from fp32 eager is beside it.
+0. The default path of `bevmod eval` (``--runtime auto --precision auto``,
+   `bevmod_model.runtimes.choose_runtime`) beside torch fp32 eager and every
+   other path the project runs, for every variant (`depth`, `lift`, `flow`,
+   `rgb_prev`, `front`) at the ``tiny`` preset's and the paper's sizes, batch 1
+   and 16, through `bevmod_model.Predictor.network` (inputs to probabilities),
+   random weights: torch fp32 (channels-last maps on a CPU, `--runtime torch`),
+   torch bf16 + channels-last (`--precision bf16`; at batch 1 only on a CPU
+   that emulates bf16, where it is several times slower), ONNX Runtime fp32,
+   OpenVINO fp32, bf16 and int8 (int8 calibrated on random inputs, at the
+   tiny size only: NNCF takes minutes per paper-size network; int8 moves
+   decisions, so it is never a default). `depth` is `lift`'s network at
+   inference (its depth loss is training's), so it is timed once and listed
+   as both. Each figure is the best of ``--rounds`` rounds taken in turns,
+   each the best of ``--passes`` passes at batch 1 and of one above, after a
+   warm-up (others' work on a shared machine only ever adds, and comes and
+   goes within a round); the largest probability difference from fp32 eager
+   is beside it. For each network and batch the JSON says whether the
+   default is within 10 % of the fastest path that keeps the decisions (fp32
+   in any runtime, and bf16 in torch where the CPU has it natively).
+1. The paper's network in paths bevmod does not run (``--network``): NCHW
+   maps, bf16 autocast alone, torch.compile.
 2. The tiny preset's training step (batch 4: forward, loss, backward, Ranger
    step, as `bevmod_train.loop.fit` does it) in fp32 with NCHW maps, in fp32
    with channels_last (what training takes on a CPU since bf16 is not native
    everywhere) and in bf16 + channels_last, for the variants flow, ipm and
    depth, in turns.
 3. `bevmod flow` with one worker against the bare OpenCV DIS call on the same
-   frames (`bench_flow.bare` and `bench_flow.stage`, in turns).
+   frames (`bench_flow.bare` and `bench_flow.stage`, in turns), and the CPU
+   time of each step the stage does for a frame beside the DIS call
+   (`bench_flow.steps`): what is left between the two.
 
-Prints a Markdown table at the end. Runtimes that are not installed are
-reported as such, not skipped silently.
+Prints a Markdown table at the end and, with ``--json``, writes every figure
+with the machine, the versions and whether the background study
+(``/work/repro-venv``) was running (docs/renderers/speed.py renders it).
+Runtimes that are not installed are reported as such, not skipped silently.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import datetime as dt
 import functools
 import importlib.util
+import json
 import os
+import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 import traceback
 from collections.abc import Callable
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
@@ -50,14 +69,16 @@ import torch
 from bench_model import KITTI_P, KITTI_SIZE, machine
 
 from bevmod_core.errors import BevmodError
-from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.calib import scale_projection
+from bevmod_core.provenance import code_version
 from bevmod_model import OUTPUT_CHANNELS, BEVModNet, Checkpoint, ModelConfig, Predictor, TrainingRecord, build_model
 from bevmod_model.export import example_inputs, export_onnx
 from bevmod_model.runtime import cpu_has_bf16
+from bevmod_model.runtimes import GEOMETRIC_VIEWS, choose_runtime
 
 CPU = torch.device("cpu")
 ROWS: list[tuple[str, ...]] = []  # the Markdown table, filled as the sections run
+RESULT: dict[str, Any] = {}  # the JSON result file, filled as the sections run
 
 
 def load() -> str:
@@ -84,6 +105,171 @@ def best_seconds(run: Callable[[], object], passes: int, device: torch.device) -
         synchronised()
         times.append(time.perf_counter() - start)
     return min(times)
+
+
+# ---------------------------------------------------------------------------- 0. the default path of every variant
+
+DEFAULT_VARIANTS = ("depth", "lift", "flow", "rgb_prev", "front")
+SAME_NETWORK = {"depth": "lift"}  # at inference: depth's loss is training's, the network is lift's
+# Every (runtime, precision) a user can ask `bevmod eval` for, beside the default.
+OFFERED = (("torch", "fp32"), ("torch", "bf16"), ("onnxruntime", "fp32"), ("openvino", "fp32"), ("openvino", "bf16"),
+           ("openvino", "int8"))  # fmt: skip
+
+
+def keeps_decisions(runtime: str, precision: str) -> bool:
+    """Whether a path decides as torch fp32 does (float rounding aside): fp32 anywhere, and torch's bf16, whose
+    autocast keeps the geometry in float32 (its IoU cost is in every report); not int8, nor OpenVINO's bf16, which
+    computes the geometry in bf16."""
+    return precision == "fp32" or (runtime, precision) == ("torch", "bf16")
+
+
+def default_paths(
+    checkpoint: Checkpoint, onnx_path: Path, size: str, batches: tuple[int, ...]
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """The default path first, then every other offered one: dicts of name, runtime, precision, run (a batch to
+    probabilities), the batches it runs at and whether it keeps the decisions; and name -> why for those that
+    cannot run here."""
+    config = checkpoint.config
+
+    def predictor(runtime: str, precision: str) -> Predictor:
+        calibration = [dict(zip(("rgb", "motion", "P"), example_inputs(config, 2), strict=True))] * 4
+        copied = Checkpoint(copy.deepcopy(checkpoint.model), config, checkpoint.record, "bench")
+        return Predictor(copied, CPU, precision, runtime=runtime, exported=onnx_path, flip_average=False,
+                         calibration=calibration if precision == "int8" else None)  # fmt: skip
+
+    default = predictor("auto", "auto")
+    choice = default.runtime_choice
+    paths = [{"name": f"default: {choice.runtime} {choice.precision}", "runtime": choice.runtime,
+              "precision": choice.precision, "why": choice.why, "default": True, "run": default.network,
+              "batches": batches, "keeps_decisions": keeps_decisions(choice.runtime, choice.precision)}]  # fmt: skip
+    problems: dict[str, str] = {}
+    for runtime, precision in OFFERED:
+        name = f"{runtime} {precision}"
+        if (runtime, precision) == (choice.runtime, choice.precision):
+            continue  # the default's row is this path
+        if precision == "int8" and size != "tiny":
+            problems[name] = "not run at this size (NNCF's quantization takes minutes per network)"
+            continue
+        missing = [
+            m for m in (runtime, "nncf" if precision == "int8" else "onnx") if importlib.util.find_spec(m) is None
+        ]
+        if runtime != "torch" and missing:
+            problems[name] = f"{missing[0]} is not installed"
+            continue
+        try:
+            made = predictor(runtime, precision)
+        except BevmodError as exc:  # OpenVINO's bf16 of a view transform that computes cells from P, say
+            problems[name] = exc.one_line()
+            continue
+        path = {"name": name, "runtime": runtime, "precision": precision, "default": False, "run": made.network,
+                "batches": batches, "keeps_decisions": keeps_decisions(runtime, precision)}  # fmt: skip
+        if runtime == "torch" and precision == "bf16" and not cpu_has_bf16():
+            path["batches"] = batches[:1]
+            path["note"] = "bf16 emulated on this CPU: batch 1 only"
+        if runtime == "openvino" and precision == "bf16":
+            hint = str(made.net.compiled.get_property("INFERENCE_PRECISION_HINT"))  # type: ignore[attr-defined]
+            if "bf16" not in hint:  # OpenVINO takes the hint only where the CPU computes bf16
+                problems[name] = "OpenVINO compiles it in f32 on this CPU (no bf16): OpenVINO fp32, not timed apart"
+                continue
+        paths.append(path)
+    return paths, problems
+
+
+def time_paths(
+    paths: list[dict[str, Any]], inputs: dict[int, dict[str, torch.Tensor]], rounds: int, passes: int
+) -> dict[tuple[str, int], float]:
+    """Seconds per batch of each path at each of its batches: the best over ``rounds`` taken in turns, each the best
+    of ``passes`` at batch 1 and of one pass above (others' work on a shared CPU only ever adds, and comes and goes
+    faster than a round); failures noted."""
+    seconds: dict[tuple[str, int], list[float]] = {}
+    for _ in range(rounds):
+        for b in inputs:  # each batch size's paths one after the other, so that they see the same load
+            for path in paths:
+                if "failed" in path or b not in path["batches"]:
+                    continue
+                try:
+                    once = functools.partial(path["run"], inputs[b])
+                    seconds.setdefault((path["name"], b), []).append(best_seconds(once, passes if b == 1 else 1, CPU))
+                except Exception as exc:  # a runtime's own error: report it and go on
+                    path["failed"] = f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0][:160]}"
+                    traceback.print_exc(limit=2)
+    return {key: min(times) for key, times in seconds.items()}
+
+
+def defaults_section(sizes: tuple[str, ...], batches: tuple[int, ...], rounds: int, passes: int) -> None:
+    """Every variant's default beside fp32 eager and every other offered path (module docstring, 0.)."""
+    from bevmod_train import preset
+
+    networks = RESULT.setdefault("defaults", [])
+    for size in sizes:
+        for variant in DEFAULT_VARIANTS:
+            if variant in SAME_NETWORK:
+                continue  # listed with the variant whose network it is
+            config = preset(size, variant).model
+            width, height = config.input_size
+            torch.manual_seed(0)
+            checkpoint = Checkpoint(build_model(config).eval(), config, TrainingRecord(), "bench")
+            with tempfile.TemporaryDirectory() as folder:
+                onnx_path = Path(folder) / "model.onnx"
+                started = time.perf_counter()
+                export_onnx(checkpoint, onnx_path)
+                export_s = time.perf_counter() - started
+                paths, problems = default_paths(checkpoint, onnx_path, size, batches)
+            gen = torch.Generator().manual_seed(0)
+            P = torch.from_numpy(scale_projection(KITTI_P, KITTI_SIZE, config.input_size)).float()
+            inputs = {
+                b: {"rgb": torch.randn(b, 3, height, width, generator=gen),
+                    "motion": torch.randn(b, config.motion_channels, height, width, generator=gen),
+                    "P": P.expand(b, 3, 4).contiguous()}
+                for b in batches
+            }  # fmt: skip
+            best = time_paths(paths, inputs, rounds, passes)
+            baseline = next(p for p in paths if (p["runtime"], p["precision"]) == ("torch", "fp32"))
+            group = f"{size} {'/'.join([v for v, same in SAME_NETWORK.items() if same == variant] + [variant])}"
+            network: dict[str, Any] = {
+                "size": size, "variants": [v for v in DEFAULT_VARIANTS if SAME_NETWORK.get(v, v) == variant],
+                "input_size": [width, height], "export_seconds": round(export_s, 1), "paths": [], "targets": {},
+                "not_run": problems,
+            }  # fmt: skip
+            for b in batches:
+                expected = baseline["run"](inputs[b])
+                base_s = best.get((baseline["name"], b))
+                for path in paths:
+                    if (path["name"], b) not in best:
+                        continue
+                    ms = 1000 * best[(path["name"], b)]
+                    difference = float((path["run"](inputs[b]) - expected).abs().max())
+                    entry = {key: path[key] for key in ("name", "runtime", "precision", "default", "keeps_decisions")}
+                    entry.update(batch=b, ms=round(ms, 2), fps=round(1000 * b / ms, 2), max_abs_dp=difference,
+                                 vs_fp32_eager=round(1000 * base_s / ms, 3) if base_s else None,
+                                 note=path.get("note", ""), load=list(os.getloadavg()))  # fmt: skip
+                    network["paths"].append(entry)
+                    row(group, path["name"], str(b), f"{ms:.1f} ms", f"{entry['fps']:.1f} fps",
+                        f"{entry['vs_fp32_eager']:.2f}x", f"max abs dp {difference:.1e} {entry['note']}")  # fmt: skip
+                network["targets"][str(b)] = target(network["paths"], b)
+            for path in paths:
+                if "failed" in path:
+                    problems[path["name"]] = path["failed"]
+            for name, why in problems.items():
+                row(group, name, "", "", "", "", why)
+            network["default"] = {key: paths[0][key] for key in ("runtime", "precision", "why")}
+            networks.append(network)
+            print(f"{group}: {json.dumps(network['targets'])}, {load()}", flush=True)
+
+
+def target(entries: list[dict[str, Any]], batch: int) -> dict[str, Any]:
+    """The default against the fastest path that keeps the decisions at ``batch``, and against the fastest of all."""
+    at = [e for e in entries if e["batch"] == batch]
+    default = next(e for e in at if e["default"])
+    keeping = max((e for e in at if e["keeps_decisions"]), key=lambda e: e["fps"])
+    fastest = max(at, key=lambda e: e["fps"])
+    return {
+        "default": default["name"], "default_fps": default["fps"],
+        "fastest_keeping_decisions": keeping["name"], "fastest_keeping_decisions_fps": keeping["fps"],
+        "default_share_of_fastest": round(default["fps"] / keeping["fps"], 3),
+        "within_10_percent": default["fps"] >= 0.9 * keeping["fps"],
+        "fastest_of_all": fastest["name"], "fastest_of_all_fps": fastest["fps"],
+    }  # fmt: skip
 
 
 # ---------------------------------------------------------------------------- 1. the network, by precision and runtime
@@ -269,6 +455,10 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
         base = statistics.median(seconds["fp32, NCHW"])
         for precision, times in seconds.items():
             rate = batch_size / statistics.median(times)
+            RESULT.setdefault("training", []).append(
+                {"variant": variant, "how": precision, "batch": batch_size, "ms": 1000 * statistics.median(times),
+                 "samples_per_s": rate, "vs_fp32_nchw": base / statistics.median(times)}
+            )  # fmt: skip
             row(f"tiny training step, {variant}", precision, str(batch_size),
                 f"{1000 * statistics.median(times):.0f} ms", f"{rate:.1f} samples/s",
                 f"{base / statistics.median(times):.2f}x", "")  # fmt: skip
@@ -279,7 +469,7 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
 
 def flow_section(drives: int, frames: int, rounds: int) -> None:
     import cv2
-    from bench_flow import _pairs, bare, stage, synthetic_labels
+    from bench_flow import _pairs, bare, stage, steps, synthetic_labels
 
     from bevmod_flow import FlowConfig
 
@@ -294,7 +484,15 @@ def flow_section(drives: int, frames: int, rounds: int) -> None:
             _, timeline, _ = stage(labels, Path(folder) / "flow.h5", config, 1)
             seconds, counted = timeline.steady(1)
             steady_s.append(seconds / counted * pairs)
+        frame_steps = steps(labels, config)
     b, s = statistics.median(bare_s), statistics.median(steady_s)
+    RESULT["flow"] = {
+        "size": [1242, 375], "pairs": pairs, "processes": 1, "bare_dis_ms": 1000 * b / pairs,
+        "stage_steady_ms": 1000 * s / pairs, "bare_fps": pairs / b, "stage_fps": pairs / s,
+        "steps_cpu_ms": dict(frame_steps),
+    }  # fmt: skip
+    for name, ms in frame_steps:
+        row("flow, one frame's steps, CPU time in one thread", name, "", f"{ms:.1f} ms", "", "", "")
     row(
         "flow, 1 process, 1242x375",
         "bare DIS call",
@@ -308,32 +506,84 @@ def flow_section(drives: int, frames: int, rounds: int) -> None:
         f"{b / s:.2f}x", f"stage / bare {s / b:.2f}x")  # fmt: skip
 
 
+def machine_record() -> dict[str, Any]:
+    """The CPU, its vector and matrix flags, the versions and the load: what the figures depend on."""
+    cpuinfo = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
+    lines = cpuinfo.splitlines()
+    flags = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
+    model = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), platform.machine())
+    found = {}
+    for name in ("torch", "openvino", "onnxruntime", "onnx", "onnxscript", "nncf", "numpy", "opencv-python-headless"):
+        try:
+            found[name] = version(name)
+        except PackageNotFoundError:
+            found[name] = None
+    return {
+        "cpu": model, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+        "flags": sorted(f for f in flags if f.startswith(("avx", "amx", "fma", "sse4", "f16c"))),
+        "bf16_native": cpu_has_bf16(), "platform": platform.platform(), "python": platform.python_version(),
+        "versions": found,
+    }  # fmt: skip
+
+
+def background_study() -> bool:
+    """Whether the long reproduction study (processes of /work/repro-venv, at nice 19) is running beside."""
+    try:
+        return subprocess.run(["pgrep", "-f", "repro-venv"], capture_output=True).returncode == 0
+    except OSError:
+        return False
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="a smoke run: a narrow network, one round, few steps")
+    parser.add_argument("--quick", action="store_true", help="a smoke run: the tiny networks, batch 1 and 2, one round")
     parser.add_argument("--rounds", type=int, default=3, help="rounds taken in turns; medians are compared")
-    parser.add_argument("--no-compile", action="store_true", help="skip torch.compile (minutes of compiling)")
+    parser.add_argument("--passes", type=int, default=3, help="timed passes per round at batch 1 (the best is kept)")
+    parser.add_argument("--sizes", nargs="+", default=["tiny", "paper"], help="presets whose sizes section 0 times")
+    parser.add_argument("--network", action="store_true", help="also section 1 (NCHW, bf16 alone, torch.compile)")
+    parser.add_argument("--no-compile", action="store_true", help="section 1 without torch.compile")
+    parser.add_argument("--no-defaults", action="store_true")
     parser.add_argument("--no-train", action="store_true")
     parser.add_argument("--no-flow", action="store_true")
+    parser.add_argument("--json", type=Path, help="write every figure here (e.g. docs/results/speed.json)")
     args = parser.parse_args()
     print(f"machine: {machine()}")
     print(f"bf16 native on this CPU (AMX or AVX512-BF16): {cpu_has_bf16()}; torch threads {torch.get_num_threads()}")
+    RESULT.update(
+        format="bevmod.bench-speed/1", command=" ".join(["python benchmarks/bench_speed.py", *sys.argv[1:]]),
+        code=code_version(), created_utc=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
+        machine=machine_record(), background_study={"at_start": background_study()},
+        load_average={"at_start": list(os.getloadavg())},
+        statistic="section 0: the best over the rounds of the best of the passes; sections 1-3: medians of rounds",
+        default_rule={"fp32 on a CPU": str(choose_runtime("auto", "fp32", CPU, ModelConfig())),
+                      "auto here": str(choose_runtime("auto", "auto", CPU, ModelConfig())),
+                      "geometric views kept in f32 by OpenVINO": list(GEOMETRIC_VIEWS)},
+    )  # fmt: skip
     started = time.perf_counter()
-    if args.quick:
-        config = ModelConfig(input_size=(320, 96), grid=BEVGrid(cell=0.5), encoder_width=16,
-                             decoder_widths=(64, 32, 16, 16, 8))  # fmt: skip
-        network_section(config, (1, 2), rounds=1, passes=1, compile_=not args.no_compile)
-    else:
-        network_section(ModelConfig(), (1, 16), args.rounds, passes=3, compile_=not args.no_compile)
+    if not args.no_defaults:
+        sizes = ("tiny",) if args.quick else tuple(args.sizes)
+        batches = (1, 2) if args.quick else (1, 16)
+        defaults_section(
+            sizes, batches, rounds=1 if args.quick else args.rounds, passes=1 if args.quick else args.passes
+        )
+    if args.network:
+        network_section(ModelConfig(), (1, 16), args.rounds, passes=args.passes, compile_=not args.no_compile)
     if not args.no_train:
         train_section(("flow", "ipm", "depth"), rounds=1 if args.quick else args.rounds, steps=2 if args.quick else 8)
     if not args.no_flow:
         flow_section(*((2, 6) if args.quick else (3, 41)), rounds=1 if args.quick else args.rounds)
-    print(f"\ntotal {time.perf_counter() - started:.0f} s; machine: {machine()}\n")
+    total = time.perf_counter() - started
+    RESULT.update(seconds=round(total), load_average={**RESULT["load_average"], "at_end": list(os.getloadavg())})
+    RESULT["background_study"]["at_end"] = background_study()
+    print(f"\ntotal {total:.0f} s; machine: {machine()}\n")
     print("| what | how | batch | time | rate | vs the first row of its group | note | load average |")
     print("|---|---|---|---|---|---|---|---|")
     for cells in ROWS:
         print("| " + " | ".join(cells) + " |")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(RESULT, indent=1) + "\n")
+        print(f"wrote {args.json}")
 
 
 if __name__ == "__main__":
