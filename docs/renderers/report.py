@@ -51,7 +51,8 @@ def _made_by(data: dict[str, Any]) -> str:
     numbers = [re.sub(r".*_drive_(\d+)_sync$", r"\1", name) for name in frames["drives"]]
     drives = f"drive {numbers[0]}" if len(numbers) == 1 else f"{len(numbers)} drives, {numbers[0]}–{numbers[-1]}"
     made = stamp(meta["code"]["version"], meta["created_utc"], meta["device"]["name"], meta["command"])
-    return f"{made} Scored on {frames['evaluated']} frames of {drives}, which no training and no choice saw."
+    scored = f"Scored on {frames['evaluated']} frames of {drives}, which no training and no choice saw."
+    return f"{made} {scored}" + (" Transcribed from the figures that run printed." if "transcribed" in data else "")
 
 
 def table2(data: dict[str, Any]) -> str:
@@ -113,5 +114,22 @@ def summary(data: dict[str, Any]) -> str:
         lines.append(
             f"| {SHORT.get(_variant(meta), row['variant'])} | {_pct(row['mean_iou_moving_static'])} | "
             f"{_pct(row['moving_iou'])} | {_pct(row['moving_ap'])} | {'–' if fps is None else f'{fps:.0f}'} |"
+        )
+    return "\n".join(lines) + "\n\n" + _made_by(data)
+
+
+def demo(data: dict[str, Any]) -> str:
+    """The comparison `bevmod demo` prints at its end, from its report."""
+    lines = [
+        "| run | variant | mIoU (moving, static) | moving IoU | moving AP | static IoU | fps (model, b=1) | fps (pipeline) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in data["comparison"]:
+        fps = row["fps_model"].get("1")
+        pipeline = row["fps_pipeline"]
+        lines.append(
+            f"| {row['name']} | {row['variant']} | {_pct(row['mean_iou_moving_static'])} | {_pct(row['moving_iou'])} | "
+            f"{_pct(row['moving_ap'])} | {_pct(row['static_iou'])} | {'n/a' if fps is None else f'{fps:.1f}'} | "
+            f"{'n/a' if pipeline is None else f'{pipeline:.1f}'} |"
         )
     return "\n".join(lines) + "\n\n" + _made_by(data)
