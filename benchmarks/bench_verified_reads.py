@@ -31,8 +31,10 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("core", "synth", "label", "flow", "model", "train", "eval", "pipeline")
 
 
-def prepare_rate(labels: Path, flow: Path, repeats: int) -> float:
-    """Samples per second of `prepare` (in this process, no loader workers), the best of ``repeats``."""
+def prepare_rates(labels: Path, flow: Path, repeats: int) -> tuple[float, float]:
+    """Samples per second of `prepare` (in this process, no loader workers), the best of ``repeats``: per second
+    of wall-clock time, and per second of this process's CPU time (which others' work on a shared machine
+    disturbs less)."""
     from bevmod_core.flowcache import FlowCacheReader
     from bevmod_core.labels import LabelsReader
     from bevmod_core.progress import NullProgress
@@ -41,14 +43,25 @@ def prepare_rate(labels: Path, flow: Path, repeats: int) -> float:
     from bevmod_train.data import prepare
 
     config = preset("tiny", workers=0)
-    best = 0.0
+    wall, cpu = 0.0, 0.0
     for _ in range(repeats):
         with LabelsReader(labels) as reader, FlowCacheReader(flow) as cache:
             samples = usable_samples(reader, cache)
-            started = time.perf_counter()
+            started, started_cpu = time.perf_counter(), time.process_time()
             prepare(reader, cache, samples, config, NullProgress(), "train")
-            best = max(best, len(samples) / (time.perf_counter() - started))
-    return best
+            wall = max(wall, len(samples) / (time.perf_counter() - started))
+            cpu = max(cpu, len(samples) / (time.process_time() - started_cpu))
+    return wall, cpu
+
+
+def cpu_flags() -> str:
+    """The vector extensions the CPU has, among those numpy, OpenCV and zstd use."""
+    try:
+        flags = next(line for line in Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("flags"))
+    except (OSError, StopIteration):
+        return "flags unknown"
+    wanted = ("sse4_2", "avx", "avx2", "avx512f", "avx512bw", "avx512_bf16", "f16c", "fma", "pclmulqdq")
+    return "flags " + " ".join(flag for flag in wanted if flag in flags.split())
 
 
 def main() -> None:
@@ -61,7 +74,7 @@ def main() -> None:
     parser.add_argument("--measure", nargs=2, type=Path, help=argparse.SUPPRESS)  # one turn: LABELS FLOW
     args = parser.parse_args()
     if args.measure:
-        print(prepare_rate(*args.measure, repeats=1))
+        print(*prepare_rates(*args.measure, repeats=2))
         return
 
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -82,6 +95,7 @@ def main() -> None:
         flow_cache(work / "labels.mcap", work / "flow.h5", FlowConfig(), workers=1)
         trees = {"before": before_tree, "after": ROOT}
         rates: dict[str, list[float]] = {name: [] for name in trees}
+        cpu_rates: dict[str, list[float]] = {name: [] for name in trees}
         for _ in range(args.rounds):
             for name, tree in trees.items():
                 paths = os.pathsep.join(str(tree / "packages" / p / "src") for p in PACKAGES)
@@ -91,30 +105,38 @@ def main() -> None:
                      str(work / "flow.h5")],
                     env=env, capture_output=True, text=True, check=True, cwd=tree,
                 )  # fmt: skip
-                rates[name].append(float(turn.stdout.split()[-1]))
-                print(f"  {name}: {rates[name][-1]:.1f} samples/s", flush=True)
+                wall, cpu = map(float, turn.stdout.split()[-2:])
+                rates[name].append(wall)
+                cpu_rates[name].append(cpu)
+                print(f"  {name}: {wall:.1f} samples/s, {cpu:.1f} per CPU second", flush=True)
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(before_tree)], check=False)
     medians = {name: statistics.median(values) for name, values in rates.items()}
+    cpu_medians = {name: statistics.median(values) for name, values in cpu_rates.items()}
     study_running = subprocess.run(["pgrep", "-f", "repro-venv"], capture_output=True).returncode == 0
     result = {
         "benchmark": "benchmarks/bench_verified_reads.py",
         "version": __version__,
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "machine": machine(),
+        "machine": f"{machine()} | {cpu_flags()}",
         "another_study_running_at_nice_19": study_running,
         "before": args.before,
         "workload": f"{args.drives} synthetic drives x {args.frames} frames at 1242x375, tiny preset, "
-        "bevmod_train.data.prepare in one process (no loader workers), best of one per turn",
+        "bevmod_train.data.prepare in one process (no loader workers), best of two per turn",
         "rounds": args.rounds,
         "samples_per_second": rates,
         "median_samples_per_second": medians,
         "cost_percent": round(100 * (1 - medians["after"] / medians["before"]), 1),
+        "samples_per_cpu_second": cpu_rates,
+        "median_samples_per_cpu_second": cpu_medians,
+        "cpu_cost_percent": round(100 * (1 - cpu_medians["after"] / cpu_medians["before"]), 1),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
-    print(machine())
+    print(result["machine"])
     print(f"before {medians['before']:.1f}, after {medians['after']:.1f} samples/s: {result['cost_percent']} % slower")
+    print(f"per CPU second: before {cpu_medians['before']:.1f}, after {cpu_medians['after']:.1f}: "
+          f"{result['cpu_cost_percent']} % more CPU")  # fmt: skip
     print(f"written {args.out}")
 
 

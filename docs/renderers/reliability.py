@@ -8,16 +8,18 @@ from common import stamp
 
 
 def render(data: dict[str, Any]) -> str:
-    medians = data["median_samples_per_second"]
+    wall, cpu = data["median_samples_per_second"], data.get("median_samples_per_cpu_second")
     busy = "; a long study ran beside it at nice 19" if data.get("another_study_running_at_nice_19") else ""
-    lines = [
-        "| training's sample preparation | samples/s (median of turns) |",
-        "|---|---|",
-        f"| the readers before the checks | {medians['before']:.1f} |",
-        f"| every chunk, message and field checked | {medians['after']:.1f} |",
+    header = "| training's sample preparation | samples/s | samples per CPU second |" if cpu else "| | samples/s |"
+    lines = [header, "|---|---|---|" if cpu else "|---|---|"]
+    for key, what in (("before", "the readers before the checks"), ("after", "every chunk, message and field checked")):
+        lines.append(f"| {what} | {wall[key]:.1f} |" + (f" {cpu[key]:.1f} |" if cpu else ""))
+    cost = f"**{data['cost_percent']:.1f} %** of the samples per second"
+    if cpu:
+        cost += f", **{data['cpu_cost_percent']:.1f} %** more CPU time per sample"
+    lines += [
         "",
-        f"Cost: **{data['cost_percent']:.1f} %** of the samples per second, on {data['workload']}, "
-        f"{data['rounds']} turns of each, taken in turns{busy}.",
+        f"Cost: {cost} (medians of {data['rounds']} turns of each, taken in turns, on {data['workload']}{busy}).",
         "",
         stamp(data["version"], data["date"], data["machine"], "python benchmarks/bench_verified_reads.py"),
     ]
