@@ -80,9 +80,8 @@ def test_large_weights_in_both_namings_give_the_same_field(tmp_path):
 
 @pytest.mark.slow
 def test_the_authors_small_weights_on_rubberwhale(small_weights, flow_sample):
-    """RAFT small measures 0.320 px EPE and 0.18 % Fl-all here: fewer outliers than DIS tuned (0.226 px, 0.23 %),
-    a lower EPE than DIS fast (0.440) and Farneback (0.361), not than DIS medium and tuned (its 1/8-resolution
-    field is upsampled bilinearly, which blurs the boundaries of RubberWhale's small motions)."""
+    """What holds on this pair, with room for other library versions: RAFT small has fewer outliers (Fl-all) than
+    DIS tuned and a lower EPE than DIS fast and Farneback, not than DIS medium and tuned (docs/flow.md)."""
     pair = [
         cv2.cvtColor(cv2.imread(str(flow_sample / "other-data/RubberWhale" / name)), cv2.COLOR_BGR2RGB)
         for name in ("frame10.png", "frame11.png")

@@ -54,7 +54,9 @@ def flow(
         str | None, typer.Option("--precision", help="raft: fp32 (default), bf16, or fp16 on CUDA.")
     ] = None,
     iterations: Annotated[int | None, typer.Option("--iterations", help="raft: refinement steps (default 12).")] = None,
-    batch: Annotated[int, typer.Option("--batch", help="raft: frame pairs per forward pass (memory-capped).")] = 4,
+    batch: Annotated[
+        int | None, typer.Option("--batch", help="raft: frame pairs per pass, memory-capped (default 1; CUDA 4).")
+    ] = None,
 ) -> None:
     """Compute the flow from frame t-1 to t of every labelled frame and cache it; a rerun finishes or skips the work."""
     params = {k: v for k, v in (("precision", precision), ("iterations", iterations)) if v is not None}

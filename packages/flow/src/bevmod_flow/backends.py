@@ -253,7 +253,7 @@ class FlowConfig:
     scale: float = 1.0
     weights: str | None = None
     device: str = "auto"
-    batch: int = 4
+    batch: int | None = None  # None: the backend's default
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:

@@ -506,14 +506,14 @@ class RAFTFlow:
         precision: str = "fp32",
         weights_sha256: str | None = None,
         device: str = "auto",
-        batch: int = 4,
+        batch: int | None = None,
         batch_memory: int = BATCH_MEMORY,
     ):
         if preset not in self.PRESETS:
             raise ConfigError(f"backend 'raft' has no preset {preset!r}", hint=f"presets: {', '.join(self.PRESETS)}")
         if precision not in PRECISIONS:
             raise ConfigError(f"RAFT precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-        if iterations < 1 or batch < 1:
+        if iterations < 1 or (batch is not None and batch < 1):
             raise ConfigError(f"RAFT needs iterations and batch of 1 or more, got {iterations} and {batch}")
         if weights is None:
             raise ConfigError(MISSING_WEIGHTS)
@@ -538,7 +538,9 @@ class RAFTFlow:
             raise ConfigError("RAFT precision fp16 needs a CUDA device", hint="on a CPU use fp32 (or bf16)")
         self.weights = loaded
         self.weights_path = path
-        self.batch, self.batch_memory = batch, batch_memory
+        # Batches pay on a GPU; on a CPU a batch of pairs measured no faster than one pair at a time (docs/flow.md).
+        self.batch = batch if batch is not None else (4 if self.device.type == "cuda" else 1)
+        self.batch_memory = batch_memory
         self.max_workers = 1 if self.device.type == "cuda" else None  # one process drives a GPU
         self.precision, self.iterations = PRECISIONS[precision], int(iterations)
         self.params: dict[str, Any] = {
