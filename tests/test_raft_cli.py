@@ -92,7 +92,7 @@ def _labels_id(labels: Path) -> str:
 
 
 def test_predict_and_eval_compute_flow_with_the_weights_the_cache_names(raft_cache, tmp_path):
-    folder, labels, flow, weights = raft_cache
+    _, labels, flow, weights = raft_cache
     checkpoint = _checkpoint(tmp_path, labels, flow)
     moved = tmp_path / "elsewhere" / "raft-small.pth"
     moved.parent.mkdir()
