@@ -21,6 +21,8 @@ from bevmod_cli.testing import bevmod, bevmod_ok
 from bevmod_train.config import preset
 from bevmod_train.run import train
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):

@@ -21,6 +21,8 @@ import pytest
 from bevmod_cli.testing import bevmod, bevmod_ok, command, environment
 from bevmod_core.testing import small_filesystem
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 TRAIN_OPTIONS = ("--preset", "tiny", "--batch-size", "2", "--val-drives", "*_0002_sync", "--workers", "0")
 
 

@@ -11,6 +11,8 @@ import pytest
 from bevmod_cli.testing import bevmod, bevmod_ok
 from bevmod_train import load_run_config
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 DRIVE = "2011_09_26_drive_0001_sync"
 
 

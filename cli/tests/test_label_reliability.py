@@ -17,6 +17,8 @@ from bevmod_cli.testing import bevmod, bevmod_ok, command
 from bevmod_core.parts import PartsFolder
 from bevmod_core.testing import small_filesystem
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 DATE = "2011_09_26"
 DRIVE = f"{DATE}_drive_0001_sync"
 OTHER = f"{DATE}_drive_0002_sync"

@@ -21,6 +21,8 @@ from bevmod_core.progress import NullProgress
 from bevmod_core.testing import normalised_mcap, small_filesystem
 from bevmod_label import label_kitti
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 DRIVE = "2011_09_26_drive_0001_sync"
 RUN = textwrap.dedent(
     """

@@ -21,6 +21,8 @@ from bevmod_model import load_checkpoint
 from bevmod_pipeline import ChainConfig, predict, run_chain
 from bevmod_pipeline.chain import TEST_SEED_OFFSET, _train_plan
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 # The two runs train side by side (in worker processes, whatever the machine has), each on its share of the cores.
 TINY = ChainConfig(drives=3, val_drives=1, test_drives=1, frames=8, image_size=(248, 75), epochs=1, batch_size=4,
                    workers=1, train_jobs=2, speed_iterations=1)  # fmt: skip

@@ -22,6 +22,8 @@ from bevmod_core.errors import BevmodError, ConfigError, InputError
 from bevmod_synth import SynthConfig, generate
 from bevmod_synth.generate import drive_name
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 # every sensor and the flow, so that every file kind is compared
 SMALL = SynthConfig(drives=3, frames=4, seed=5, image_size=(96, 32), write_flow=True)
 LONGER = SynthConfig(drives=4, frames=10, seed=5, image_size=(96, 32))  # long enough to be caught mid-drive

@@ -9,6 +9,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
 import torch
 from torch.utils.data import DataLoader
 from train_inputs import small_config
@@ -21,6 +22,8 @@ from bevmod_model import OUTPUT_CHANNELS, load_checkpoint
 from bevmod_train.data import FrameDataset, prepare
 from bevmod_train.loss import ChannelWeights, WeightedBCE
 from bevmod_train.metrics import IoUCounter
+
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
 
 LAUNCH = """
 import json, sys

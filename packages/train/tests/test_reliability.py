@@ -30,6 +30,8 @@ from bevmod_model import load_checkpoint
 from bevmod_train.run import train
 from bevmod_train.state import load_state
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 # Runs one training in a process of its own and SIGKILLs it at the point named by its last argument:
 #   start:KEY      when the progress task KEY starts ("epoch 1": run.json written, no checkpoint yet)
 #   advance:KEY    at the first step of task KEY ("prepare training": while the samples are prepared)

@@ -25,6 +25,8 @@ from bevmod_train.metrics import IoUCounter
 from bevmod_train.run import _drives, load_run_config, train
 from bevmod_train.state import load_state
 
+pytestmark = pytest.mark.slow  # trains models, runs whole stages or kills processes: minutes, not seconds
+
 
 class Recorder:
     """A TrainProgress that keeps what it is told and can interrupt the run when a task starts."""
