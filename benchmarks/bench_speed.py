@@ -11,8 +11,9 @@
    `rgb_prev`, `front`) at the ``tiny`` preset's and the paper's sizes, batch 1
    and 16, through `bevmod_model.Predictor.network` (inputs to probabilities),
    random weights: torch fp32 (channels-last maps on a CPU, `--runtime torch`),
-   torch bf16 + channels-last (`--precision bf16`; at batch 1 only on a CPU
-   that emulates bf16, where it is several times slower), ONNX Runtime fp32,
+   torch bf16 + channels-last (`--precision bf16`; on a CPU that emulates
+   bf16, where it is several times slower, at the tiny size and batch 1
+   only), ONNX Runtime fp32,
    OpenVINO fp32, bf16 and int8 (int8 calibrated on random inputs, at the
    tiny size only: NNCF takes minutes per paper-size network; int8 moves
    decisions, so it is never a default). `depth` is `lift`'s network at
@@ -149,6 +150,9 @@ def default_paths(
             continue  # the default's row is this path
         if precision == "int8" and size != "tiny":
             problems[name] = "not run at this size (NNCF's quantization takes minutes per network)"
+            continue
+        if (runtime, precision) == ("torch", "bf16") and not cpu_has_bf16() and size != "tiny":
+            problems[name] = "not run at this size: bf16 is emulated on this CPU, several times slower than fp32"
             continue
         missing = [
             m for m in (runtime, "nncf" if precision == "int8" else "onnx") if importlib.util.find_spec(m) is None
