@@ -52,3 +52,12 @@ def test_malformed_kitti_is_one_line(kitti_sample, tmp_path):
 @pytest.mark.parametrize("args", [["info"], ["no-such-command"]])
 def test_usage_errors_exit_2(args):
     assert bevmod(*args).returncode == 2
+
+
+def test_flip_average_means_the_same_in_eval_and_predict():
+    from bevmod_cli.options import flip_average_override
+    from bevmod_core.errors import ConfigError
+
+    assert [flip_average_override(v) for v in ("auto", "on", "off")] == [None, True, False]
+    with pytest.raises(ConfigError, match="--flip-average 'always' is not one of auto, on, off"):
+        flip_average_override("always")

@@ -1,21 +1,40 @@
 """The options several commands share, declared once: the same flag means the same thing in every command.
 
 A command gives the type and default in its signature, ``device: Annotated[str, DEVICE] = "auto"``, so that a
-command that must tell "not given" from a value (``train --resume``) can default to None.
+command that must tell "not given" from a value (``train --resume``) can default to None. (`synth` and `reproduce`
+count the drives they make with their own ``--drives``; every other command selects drives with `DRIVES`.)
 """
 
 from __future__ import annotations
 
 import typer
 
+from bevmod_core.errors import ConfigError
 from bevmod_model.runtime import DEVICES, PRECISIONS
 
 DEVICE = typer.Option("--device", help=f"{', '.join(DEVICES)}: auto takes CUDA when there is one.")
 PRECISION = typer.Option(
     "--precision",
     help=f"{', '.join(PRECISIONS)}: auto computes in bf16 where the hardware does natively (CPUs with AMX or "
-    "AVX512-BF16, CUDA GPUs), in fp32 elsewhere; geometry stays float32.",
+    "AVX512-BF16, CUDA GPUs), in fp32 elsewhere; geometry stays float32. eval also takes int8 (--runtime openvino), "
+    "flow's raft also fp16 on CUDA.",
 )
+FLIP_AVERAGE = typer.Option(
+    "--flip-average",
+    help="auto: training scores each validation pass with and without averaging every frame with its mirror image "
+    "and keeps the better, eval and predict run each checkpoint as it chose; on: always average (eval, predict; "
+    "twice the network's work); off: never.",
+)
+FLIP_AVERAGES = ("auto", "on", "off")
+
+
+def flip_average_override(value: str) -> bool | None:
+    """eval's and predict's --flip-average: None keeps each checkpoint's own choice."""
+    if value not in FLIP_AVERAGES:
+        raise ConfigError(f"--flip-average {value!r} is not one of {', '.join(FLIP_AVERAGES)}")
+    return None if value == "auto" else value == "on"
+
+
 WORKERS = typer.Option("--workers", help="Processes sharing the work (0: one per usable CPU core).")
 LOADER_WORKERS = typer.Option("--workers", help="Data-loader processes preparing the samples (0: in this process).")
 DRIVES = typer.Option(

@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from bevmod_cli.options import DEVICE, DRIVES, FLIP_AVERAGE, LOADER_WORKERS, PRECISION, flip_average_override
 from bevmod_cli.ui import RichProgress, out
 from bevmod_eval import EvalConfig, evaluate
 
@@ -18,21 +19,9 @@ def eval_checkpoints(
     labels: Annotated[Path, typer.Option("--labels", help="The labels MCAP (`bevmod label`).")],
     flow: Annotated[Path, typer.Option("--flow", help="Its flow cache (`bevmod flow`).")],
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for report.md, report.json, figures, predictions.")],
-    drives: Annotated[
-        list[str] | None,
-        typer.Option(
-            "--drives", help="Drive name or glob to score, repeatable (default: the checkpoints' validation drives)."
-        ),
-    ] = None,
-    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
-    precision: Annotated[
-        str,
-        typer.Option(
-            "--precision",
-            help="fp32, bf16 (autocast + channels-last), auto (bf16 where native), or int8 with --runtime openvino "
-            "(quantized by NNCF on frames of the checkpoint's training drives; bevmod-model's int8 extra).",
-        ),
-    ] = EvalConfig.precision,
+    drives: Annotated[list[str] | None, DRIVES] = None,
+    device: Annotated[str, DEVICE] = "auto",
+    precision: Annotated[str, PRECISION] = EvalConfig.precision,
     runtime: Annotated[
         str,
         typer.Option(
@@ -46,20 +35,12 @@ def eval_checkpoints(
         float | None,
         typer.Option("--threshold", help="Decision threshold for every checkpoint (default: each one's own)."),
     ] = None,
-    flip_average: Annotated[
-        bool | None,
-        typer.Option(
-            "--flip-average/--no-flip-average",
-            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed "
-            "so), or not (default: what each checkpoint chose on its validation drives).",
-            show_default=False,
-        ),
-    ] = None,
+    flip_average: Annotated[str, FLIP_AVERAGE] = "auto",
     calibration_frames: Annotated[
         int, typer.Option("--calibration-frames", help="Training-drive frames that --precision int8 calibrates on.")
     ] = EvalConfig.calibration_frames,
     batch_size: Annotated[int, typer.Option("--batch-size", help="Frames per forward pass while scoring.")] = 8,
-    workers: Annotated[int, typer.Option("--workers", help="Data-loader processes preparing the inputs.")] = 0,
+    workers: Annotated[int, LOADER_WORKERS] = 0,
     classes: Annotated[
         str, typer.Option("--classes", help="Ground-truth classes scored: vehicles (the paper's) or all.")
     ] = "vehicles",
@@ -71,7 +52,10 @@ def eval_checkpoints(
         Path | None, typer.Option("--flow-weights", help="The learned flow's weights, if moved since `bevmod flow`.")
     ] = None,
 ) -> None:
-    """Score checkpoints on a labels MCAP: IoUs, per range and class, PR curves, IPM baseline, fps; write a report."""
+    """Score checkpoints on a labels MCAP: IoUs, per range and class, PR curves, IPM baseline, fps; write a report.
+
+    --drives defaults to the checkpoints' validation drives.
+    """
     config = EvalConfig(
         drives=tuple(drives) if drives else None,
         device=device,
@@ -79,7 +63,7 @@ def eval_checkpoints(
         runtime=runtime,
         calibration_frames=calibration_frames,
         threshold=threshold,
-        flip_average=flip_average,
+        flip_average=flip_average_override(flip_average),
         batch_size=batch_size,
         workers=workers,
         classes=classes,

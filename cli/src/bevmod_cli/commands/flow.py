@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from bevmod_cli.options import DEVICE, PRECISION, WORKERS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_core.shards import Shard
 from bevmod_flow import BACKENDS, DEFAULT_BACKEND, FlowConfig, flow_cache
@@ -28,9 +29,7 @@ def flow(
     scale: Annotated[
         float, typer.Option("--scale", help="Compute at this fraction of the image size; u, v are in its pixels.")
     ] = 1.0,
-    workers: Annotated[
-        int, typer.Option("--workers", help="Processes computing flow (default, or 0: one per usable core).")
-    ] = 0,
+    workers: Annotated[int, WORKERS] = 0,
     force: Annotated[
         bool, typer.Option("--force", help="Replace a cache made with other settings or from other labels.")
     ] = False,
@@ -49,10 +48,8 @@ def flow(
         Path | None,
         typer.Option("--weights", help="raft: the weights file (the authors' raft-*.pth or torchvision's state dict)."),
     ] = None,
-    device: Annotated[str, typer.Option("--device", help="raft: auto (CUDA when there is one), cpu or cuda.")] = "auto",
-    precision: Annotated[
-        str | None, typer.Option("--precision", help="raft: fp32 (default), bf16, or fp16 on CUDA.")
-    ] = None,
+    device: Annotated[str, DEVICE] = "auto",
+    precision: Annotated[str | None, PRECISION] = None,
     iterations: Annotated[int | None, typer.Option("--iterations", help="raft: refinement steps (default 12).")] = None,
     batch: Annotated[
         int | None, typer.Option("--batch", help="raft: frame pairs per pass, memory-capped (default 1; CUDA 4).")

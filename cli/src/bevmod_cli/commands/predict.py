@@ -7,6 +7,7 @@ from typing import Annotated
 
 import typer
 
+from bevmod_cli.options import DEVICE, DRIVES, FLIP_AVERAGE, PRECISION, flip_average_override
 from bevmod_cli.ui import RichProgress, out
 from bevmod_pipeline import predict as run_predict
 
@@ -15,17 +16,15 @@ def predict(
     checkpoint: Annotated[Path, typer.Argument(help="A checkpoint (.pt) from `bevmod train`.")],
     source: Annotated[Path, typer.Argument(help="A KITTI raw root or drive folder, or a labels MCAP.")],
     out_dir: Annotated[Path, typer.Option("--out", help="Folder for predictions.mcap and objects.jsonl.")],
-    drives: Annotated[str, typer.Option("--drives", help="Glob on drive names.")] = "*",
+    drives: Annotated[list[str] | None, DRIVES] = None,
     threshold: Annotated[
         float | None,
         typer.Option(
             "--threshold", help="On the sigmoids (default: the checkpoint's, chosen on its validation drives)."
         ),
     ] = None,
-    device: Annotated[str, typer.Option("--device", help="auto (CUDA when there is one), cpu or cuda.")] = "auto",
-    precision: Annotated[
-        str, typer.Option("--precision", help="fp32, bf16 (autocast + channels-last) or auto (bf16 where native).")
-    ] = "auto",
+    device: Annotated[str, DEVICE] = "auto",
+    precision: Annotated[str, PRECISION] = "auto",
     runtime: Annotated[
         str,
         typer.Option(
@@ -41,23 +40,16 @@ def predict(
             "--onnx", help="An export of this checkpoint (`bevmod export`) for --runtime; checked against it."
         ),
     ] = None,
-    flip_average: Annotated[
-        bool | None,
-        typer.Option(
-            "--flip-average/--no-flip-average",
-            help="Also run each frame's mirror image and average the two outputs (twice the network's work; timed "
-            "so), or not (default: what each checkpoint chose on its validation drives).",
-            show_default=False,
-        ),
-    ] = None,
+    flip_average: Annotated[str, FLIP_AVERAGE] = "auto",
     flow_weights: Annotated[
         Path | None, typer.Option("--flow-weights", help="The learned flow's weights, if moved since `bevmod flow`.")
     ] = None,
 ) -> None:
     """Run a checkpoint causally over drives: BEV predictions (MCAP) and the moving objects per frame (JSON lines)."""
     with RichProgress() as progress:
-        summary = run_predict(checkpoint, source, out_dir, drives=drives, threshold=threshold, device=device,
-                              precision=precision, runtime=runtime, exported=onnx, flip_average=flip_average,
+        summary = run_predict(checkpoint, source, out_dir, drives=drives or "*", threshold=threshold, device=device,
+                              precision=precision, runtime=runtime, exported=onnx,
+                              flip_average=flip_average_override(flip_average),
                               flow_weights=flow_weights, progress=progress)  # fmt: skip
     out.print(
         f"wrote {out_dir / 'predictions.mcap'} and {out_dir / 'objects.jsonl'}: {summary.frames} frames of "

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 import bevmod_train
-from bevmod_cli.options import CONFIG, DEVICE, LOADER_WORKERS, PRECISION, SETS
+from bevmod_cli.options import CONFIG, DEVICE, FLIP_AVERAGE, LOADER_WORKERS, PRECISION, SETS
 from bevmod_cli.ui import RichProgress, out
 from bevmod_core.errors import ConfigError
 from bevmod_train import PRESETS, RECOMMENDED, VARIANTS, configure, load_run_config, parse_sets, read_config_file
@@ -58,14 +58,7 @@ def train(
         int | None, typer.Option("--patience", help="Stop after this many epochs without a better validation IoU.")
     ] = None,
     precision: Annotated[str | None, PRECISION] = None,
-    flip_average: Annotated[
-        str | None,
-        typer.Option(
-            "--flip-average",
-            help="auto (default: validate with and without averaging each frame with its mirror image, keep the "
-            "better for eval and predict) or off.",
-        ),
-    ] = None,
+    flip_average: Annotated[str | None, FLIP_AVERAGE] = None,
     pretrained: Annotated[
         Path | None, typer.Option("--pretrained", help="A torchvision resnet18 state-dict file (ImageNet weights).")
     ] = None,

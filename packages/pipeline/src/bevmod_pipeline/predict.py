@@ -12,10 +12,9 @@ input is a labels MCAP) and ``objects.jsonl`` (one line per frame).
 from __future__ import annotations
 
 import dataclasses
-import fnmatch
 import json
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ from bevmod_core.errors import ConfigError, InputError
 from bevmod_core.geometry import invert
 from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import KittiDrive, find_drives
-from bevmod_core.kitti.drive import DRIVE_DIR
+from bevmod_core.kitti.drive import DRIVE_DIR, matches
 from bevmod_core.labels import BevLabels, LabelsReader
 from bevmod_core.predictions import PredictionsWriter
 from bevmod_core.progress import NullProgress, Progress
@@ -69,7 +68,7 @@ def predict(
     source: str | Path,
     out_dir: str | Path,
     *,
-    drives: str = "*",
+    drives: str | Sequence[str] = "*",
     threshold: float | None = None,
     device: str = "auto",
     precision: str = "auto",
@@ -196,7 +195,7 @@ def _truth_layers(source: Path, checkpoint: Checkpoint) -> Callable[[BevLabels],
     return layers
 
 
-def _drives(source: Path, pattern: str) -> Iterator[tuple[str, Iterator[Frame], int]]:
+def _drives(source: Path, pattern: str | Sequence[str]) -> Iterator[tuple[str, Iterator[Frame], int]]:
     """(drive name, its frames with images in order, how many) for each drive of the source."""
     if source.suffix.lower() == ".mcap":
         yield from _labels_drives(source, pattern)
@@ -217,10 +216,10 @@ def _kitti_frames(drive: KittiDrive, frames: list[int]) -> Iterator[Frame]:
         yield Frame(drive.name, index, int(stamps[index]), drive.image(index), P, drive.T_world_imu[index] @ T_imu_cam2)
 
 
-def _labels_drives(path: Path, pattern: str) -> Iterator[tuple[str, Iterator[Frame], int]]:
+def _labels_drives(path: Path, pattern: str | Sequence[str]) -> Iterator[tuple[str, Iterator[Frame], int]]:
     with LabelsReader(path) as labels:
         for drive in labels.drives:
-            if not fnmatch.fnmatch(drive, pattern):
+            if not matches(drive, [pattern] if isinstance(pattern, str) else pattern):
                 continue
             keys = [k for k in labels.frames if k.drive == drive and k.has_image]
             if keys:
