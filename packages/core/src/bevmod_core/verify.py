@@ -10,8 +10,9 @@ damage so that the answer names every damaged part:
   the CRC recorded beside it, and for labels every message of every frame through `LabelsReader`;
 - a flow cache: its index against the checksum recorded at close, every field against its CRC;
 - a checkpoint (torch's zip archive): every member against its CRC-32, then torch's own reading of it;
-- JSON and JSON Lines files (``run.json``, ``report.json``, ``metrics.jsonl``): that they parse; nothing records
-  a checksum of them, so a changed value that still parses is not found.
+- JSON and JSON Lines files (``run.json``, ``report.json``, ``metrics.jsonl``): that they parse, and where the file
+  records its own checksum (a ``sha256`` of the rest, as ``run.json`` does) that it matches; elsewhere a changed
+  value that still parses is not found.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from bevmod_core.errors import BevmodError, DamagedArtifactError, InputError
+from bevmod_core.provenance import sha256_json
 
 SUFFIXES = {".mcap": "MCAP", ".h5": "flow cache", ".hdf5": "flow cache", ".pt": "checkpoint", ".pth": "checkpoint",
             ".ckpt": "checkpoint", ".json": "JSON", ".jsonl": "JSON Lines"}  # fmt: skip
@@ -191,13 +193,20 @@ def _json(path: Path, result: Verified) -> None:
     try:
         text = path.read_text()
         lines = text.splitlines() if path.suffix.lower() == ".jsonl" else [text]
+        values = []
         for number, line in enumerate(lines, 1):
             try:
-                json.loads(line)
+                values.append(json.loads(line))
             except ValueError as exc:
                 where = f"line {number}: " if len(lines) > 1 else ""
                 result.damage.append(f"{where}not JSON ({exc})")
     except (OSError, UnicodeDecodeError) as exc:
         result.damage.append(f"cannot be read ({exc})")
         return
-    result.checked = "parses (no checksum is recorded for it)"
+    recorded = values[0].get("sha256") if len(values) == 1 and isinstance(values[0], dict) else None
+    if recorded is None:
+        result.checked = "parses (no checksum is recorded for it)"
+    elif recorded != sha256_json({k: v for k, v in values[0].items() if k != "sha256"}):
+        result.damage.append("does not match the checksum recorded when it was written")
+    else:
+        result.checked = "parses, and matches the checksum recorded in it"

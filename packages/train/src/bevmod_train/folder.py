@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from bevmod_core.atomic import exclusive_lock, writable_folder
-from bevmod_core.errors import BevmodError, ConfigError, InputError, StaleArtifactError
+from bevmod_core.errors import BevmodError, ConfigError, DamagedArtifactError, InputError, StaleArtifactError
+from bevmod_core.provenance import sha256_json
 from bevmod_model import load_checkpoint
 from bevmod_train.config import TrainConfig
 
@@ -53,7 +54,19 @@ def read_run(run_dir: Path) -> dict[str, Any]:
         raise InputError(f"not a bevmod training run (format {found!r}, expected {RUN_FORMAT!r})", path)
     if not isinstance(run.get("config"), dict) or not isinstance(run.get("inputs"), dict):
         raise InputError("run.json lacks the run's config or inputs", path)
+    recorded = run.pop("sha256", None)  # runs of bevmod before 0.3.0 recorded none
+    if recorded is not None and recorded != sha256_json(run):
+        raise DamagedArtifactError(
+            "run.json does not match the checksum recorded when it was written (the run folder is damaged)",
+            path,
+            hint="train again into a new folder; its checkpoints are checked on their own (bevmod info --verify)",
+        )
     return run
+
+
+def run_json(run: dict[str, Any]) -> str:
+    """run.json's text: the run's record with a checksum of it, which `read_run` checks."""
+    return json.dumps({**run, "sha256": sha256_json(run)}, indent=2)
 
 
 def lock(run_dir: Path, resume: bool) -> contextlib.AbstractContextManager[None]:

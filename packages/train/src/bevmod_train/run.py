@@ -50,7 +50,16 @@ from bevmod_model.views import DepthNet, LiftSplat
 from bevmod_train import distributed
 from bevmod_train.config import TrainConfig
 from bevmod_train.data import FrameDataset, check_front_view_classes, prepare, split_drives, target_classes
-from bevmod_train.folder import ATTEMPT_FILES, RUN_FORMAT, epoch_of, lock, prior_run, read_run, remove_partials
+from bevmod_train.folder import (
+    ATTEMPT_FILES,
+    RUN_FORMAT,
+    epoch_of,
+    lock,
+    prior_run,
+    read_run,
+    remove_partials,
+    run_json,
+)
 from bevmod_train.loop import Parts, fit
 from bevmod_train.loss import ChannelWeights, DepthLoss, WeightedBCE
 from bevmod_train.optim import build_optimizer, build_scheduler
@@ -164,7 +173,7 @@ def _run(
         for name in ATTEMPT_FILES:  # of an attempt stopped before its first state.pt: this one rewrites them
             (run_dir / name).unlink(missing_ok=True)
         with atomic_path(run_dir / "run.json") as tmp:
-            tmp.write_text(json.dumps(run, indent=2))
+            tmp.write_text(run_json(run))
         with atomic_path(run_dir / CONFIG_FILE) as tmp:
             write_config_file(config, tmp)
         if stored is not None:
