@@ -1,8 +1,8 @@
 """Speed of `bevmod flow` against the bare OpenCV call at the same number of processes, of shards and their
 merge, of verified cache reads, and of the cache's compression (size against read speed).
 
-    python benchmarks/bench_flow.py                      # 4 synthetic drives x 61 frames at 1242x375
-    python benchmarks/bench_flow.py --labels labels.mcap # your own labels MCAP
+    python -m benchmarks.bench_flow                      # 4 synthetic drives x 61 frames at 1242x375
+    python -m benchmarks.bench_flow --labels labels.mcap # your own labels MCAP
 
 The bare call is `cv2.DISOpticalFlow.calc` on grey frames decoded beforehand,
 one OpenCV thread per process, the pairs split over N processes that start
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import os
-import platform
 import random
 import resource
 import statistics
@@ -28,7 +27,6 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
-from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +34,7 @@ import cv2
 import h5py
 import numpy as np
 
+from benchmarks.common import machine
 from bevmod_core.flowcache import CHUNK_FILTERS, FlowCacheReader
 from bevmod_core.labels import LabelsReader
 from bevmod_flow import FlowConfig, Shard, flow_cache
@@ -53,21 +52,6 @@ COMPRESSIONS: dict[str, dict[str, Any]] = {
     "shuffle+gzip 4+fletcher32": {"compression": "gzip", "compression_opts": 4, "shuffle": True, "fletcher32": True},
     "fletcher32": {"fletcher32": True},
 }
-
-
-def machine() -> str:
-    try:
-        torch = version("torch")
-    except Exception:  # torch is not a dependency of the flow stage
-        torch = "not installed"
-    cpu = platform.processor() or platform.machine()
-    with open("/proc/cpuinfo") as f:
-        cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    return (
-        f"{platform.platform()}, {cpu}, {os.cpu_count()} CPUs ({default_workers()} usable), python "
-        f"{platform.python_version()}, numpy {np.__version__}, opencv {cv2.__version__}, h5py {h5py.__version__} "
-        f"(HDF5 {h5py.version.hdf5_version}), torch {torch}"
-    )
 
 
 def load() -> str:

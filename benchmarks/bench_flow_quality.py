@@ -1,6 +1,6 @@
 """Quality against speed of every flow backend and preset, RAFT from a weights file beside DIS and Farnebäck.
 
-    python benchmarks/bench_flow_quality.py [--weights raft-small.pth] [--out docs/results/flow.json]
+    python -m benchmarks.bench_flow_quality [--weights raft-small.pth] [--out docs/results/flow.json]
 
 End-point error (mean over pixels with known ground truth, in pixels) and
 Fl-all (KITTI's outlier rate: the share of those pixels whose error is both
@@ -34,11 +34,8 @@ import cv2
 import numpy as np
 import torch
 
-try:
-    from bench_flow import load, machine
-except ModuleNotFoundError:  # run as `python -m benchmarks.bench_flow_quality` from the repository root
-    from benchmarks.bench_flow import load, machine
-
+from benchmarks.bench_flow import load
+from benchmarks.common import machine
 from bevmod_core import __version__
 from bevmod_flow import BACKENDS, FlowConfig, read_flo
 from bevmod_flow.middlebury import known_flow
@@ -200,7 +197,7 @@ def main() -> None:
         "cpu": cpu(),
         "background_study_running": background_study(),
         "load_after": load(),
-        "command": "python benchmarks/bench_flow_quality.py" + (f" --out {args.out}" if args.out else ""),
+        "command": "python -m benchmarks.bench_flow_quality" + (f" --out {args.out}" if args.out else ""),
         "synthetic": {"pairs": len(synthetic), "size": [width, height], "drives": args.drives, "seed": 0,
                       "zero_flow": zero},
         "speed": {"pairs": args.speed_pairs, "sizes": [list(s) for s in SIZES],

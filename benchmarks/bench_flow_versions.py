@@ -2,7 +2,7 @@
 and are its fields the same?
 
     git worktree add /tmp/before 262cd6e
-    python benchmarks/bench_flow_versions.py LABELS.mcap --before /tmp/before --rounds 2 --workers 1,2
+    python -m benchmarks.bench_flow_versions LABELS.mcap --before /tmp/before --rounds 2 --workers 1,2
 
 Each stage runs in a subprocess with ``PYTHONPATH`` at the tree's ``packages/flow/src`` and
 ``packages/core/src`` (``--before``) or this checkout's, timing only its `flow_cache` call (wall, and CPU with
@@ -60,9 +60,8 @@ def main() -> None:
         _child(Path(sys.argv[2]), Path(sys.argv[3]), int(sys.argv[4]))
         return
     # Only here, not in the child, which imports the other tree's bevmod_flow.
-    sys.path.insert(0, str(Path(__file__).parent))
-    from bench_flow import _pairs, bare, load, machine
-
+    from benchmarks.bench_flow import _pairs, bare, load
+    from benchmarks.common import machine
     from bevmod_flow import FlowConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

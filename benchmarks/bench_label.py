@@ -1,7 +1,7 @@
 """`bevmod label`: motion precision/recall on synthetic drives, labelling speed against kitti2mcap, reader speed.
 
-    python benchmarks/bench_label.py                        # generates the synthetic drives (bevmod synth)
-    python benchmarks/bench_label.py --eval-root R --speed-root S   # reuse drives written before
+    python -m benchmarks.bench_label                        # generates the synthetic drives (bevmod synth)
+    python -m benchmarks.bench_label --eval-root R --speed-root S   # reuse drives written before
 
 1. Precision and recall of "moving" per object-frame against `ground_truth.json`,
    on ``--eval-drives`` drives of ``--eval-frames`` frames with the default
@@ -16,32 +16,20 @@
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import random
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
-from importlib.metadata import version
 from pathlib import Path
 
-import numpy as np
-
+from benchmarks.common import machine
 from bevmod_core.kitti import find_drives
 from bevmod_core.labels import LabelsReader
 from bevmod_label import label_kitti
 from bevmod_label.evaluate import motion_agreement, read_ground_truth
 from bevmod_synth import SynthConfig, generate
-
-
-def machine() -> str:
-    return (
-        f"{platform.platform()} | {platform.processor() or platform.machine()} | {os.cpu_count()} CPUs | "
-        f"python {platform.python_version()} | numpy {np.__version__} | "
-        f"opencv {version('opencv-python-headless')} | mcap {version('mcap')}"
-    )
 
 
 def precision_recall(root: Path, work: Path) -> None:

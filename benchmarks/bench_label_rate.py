@@ -1,9 +1,9 @@
 """`bevmod label` throughput at KITTI's size, with LiDAR depth: frames/s per process, the merge, and what that
 means for all of KITTI raw (about 45,000 frames in 150 drives) on one machine and on N in shards.
 
-    python benchmarks/bench_label_rate.py                          # makes 2 drives x 40 frames at 1242x375 (bevmod synth)
-    python benchmarks/bench_label_rate.py --root R                 # reuse drives written before
-    python benchmarks/bench_label_rate.py --workers 2 --machines 10
+    python -m benchmarks.bench_label_rate                          # makes 2 drives x 40 frames at 1242x375 (bevmod synth)
+    python -m benchmarks.bench_label_rate --root R                 # reuse drives written before
+    python -m benchmarks.bench_label_rate --workers 2 --machines 10
 
 Each figure comes from `label_kitti` on synthetic drives with Velodyne scans (1242x375 PNGs of about 0.6 MB,
 scans of about 124,000 points, as KITTI's): labelling (per-drive parts, in one process) is timed apart from
@@ -15,27 +15,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import tempfile
 import time
-from importlib.metadata import version
 from pathlib import Path
 
-import numpy as np
-
+from benchmarks.common import machine
 from bevmod_core.kitti import find_drives
 from bevmod_core.progress import NullProgress
 from bevmod_label import LabelConfig, label_kitti
 from bevmod_label.drive_parts import content_sha256
 
 KITTI_FRAMES, KITTI_DRIVES = 45_000, 150
-
-
-def machine() -> str:
-    return (
-        f"{platform.platform()} | {platform.processor() or platform.machine()} | {os.cpu_count()} CPUs | "
-        f"python {platform.python_version()} | numpy {np.__version__} | mcap {version('mcap')}"
-    )
 
 
 def load() -> str:

@@ -1,8 +1,8 @@
 """BEV-MODNet on this CPU: parameters, FLOPs and latency of every variant at KITTI's frame sizes.
 
-    python benchmarks/bench_model.py            # every variant, 832x256 and 1242x375, batch 1 and 16
-    python benchmarks/bench_model.py --quick    # batch 1 only, one timed pass: a first look in a few minutes
-    python benchmarks/bench_model.py --variants flow-learned flow-lift
+    python -m benchmarks.bench_model            # every variant, 832x256 and 1242x375, batch 1 and 16
+    python -m benchmarks.bench_model --quick    # batch 1 only, one timed pass: a first look in a few minutes
+    python -m benchmarks.bench_model --variants flow-learned flow-lift
 
 Latency is the best wall time of a forward pass over random inputs (5
 passes at batch 1, one at batch 16, after a warm-up pass; the best, not the
@@ -18,16 +18,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
-import platform
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmarks.common import load_average, machine
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_model import BEVModNet, ModelConfig, build_model
 
@@ -43,23 +41,6 @@ VARIANTS = {
 SIZES = ((832, 256), (1242, 375))
 KITTI_SIZE = (1242, 375)
 KITTI_P = np.array([[721.5377, 0.0, 609.5593, 0.0], [0.0, 721.5377, 172.854, 0.2163791], [0.0, 0.0, 1.0, 0.002745884]])
-
-
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), cpu)
-    return (
-        f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()} | "
-        f"{load_average()} | python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}"
-    )
-
-
-def load_average() -> str:
-    """Others' work on a shared machine slows every figure: say how busy it was."""
-    loads = os.getloadavg() if hasattr(os, "getloadavg") else ()
-    return "load average " + (" ".join(f"{x:.1f}" for x in loads) or "n/a")
 
 
 def config_of(name: str, size: tuple[int, int]) -> ModelConfig:

@@ -1,9 +1,9 @@
 """Every speed ratio in one run, side by side, with the machine and the load average beside each figure.
 
-    python benchmarks/bench_speed.py --json docs/results/speed.json
+    python -m benchmarks.bench_speed --json docs/results/speed.json
                                                 # the defaults of every variant, the training step, the flow stage
-    python benchmarks/bench_speed.py --quick    # a smoke run: the tiny networks, batch 1 and 2, one round
-    python benchmarks/bench_speed.py --rounds 2 --no-train --sizes tiny paper
+    python -m benchmarks.bench_speed --quick    # a smoke run: the tiny networks, batch 1 and 2, one round
+    python -m benchmarks.bench_speed --rounds 2 --no-train --sizes tiny paper
 
 0. The default path of `bevmod eval` (``--runtime auto --precision auto``,
    `bevmod_model.runtimes.choose_runtime`) beside torch fp32 eager and every
@@ -66,9 +66,8 @@ from typing import Any
 
 import torch
 
-# bench_model.py and bench_flow.py sit beside this script, so `python benchmarks/bench_speed.py` finds them.
-from bench_model import KITTI_P, KITTI_SIZE, machine
-
+from benchmarks.bench_model import KITTI_P, KITTI_SIZE
+from benchmarks.common import machine
 from bevmod_core.errors import BevmodError
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_core.provenance import code_version
@@ -473,8 +472,8 @@ def train_section(variants: tuple[str, ...], rounds: int, steps: int) -> None:
 
 def flow_section(drives: int, frames: int, rounds: int) -> None:
     import cv2
-    from bench_flow import _pairs, bare, stage, steps, synthetic_labels
 
+    from benchmarks.bench_flow import _pairs, bare, stage, steps, synthetic_labels
     from bevmod_flow import FlowConfig
 
     cv2.setNumThreads(1)  # as bench_flow: one OpenCV thread per process, bare and stage alike
@@ -554,7 +553,7 @@ def main() -> None:
     print(f"machine: {machine()}")
     print(f"bf16 native on this CPU (AMX or AVX512-BF16): {cpu_has_bf16()}; torch threads {torch.get_num_threads()}")
     RESULT.update(
-        format="bevmod.bench-speed/1", command=" ".join(["python benchmarks/bench_speed.py", *sys.argv[1:]]),
+        format="bevmod.bench-speed/1", command=" ".join(["python -m benchmarks.bench_speed", *sys.argv[1:]]),
         code=code_version(), created_utc=dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"),
         machine=machine_record(), background_study={"at_start": background_study()},
         load_average={"at_start": list(os.getloadavg())},

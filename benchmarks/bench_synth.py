@@ -1,8 +1,8 @@
 """Speed of `bevmod synth`: whole runs with 1 process and with every usable CPU, with and without Velodyne scans.
 
-    python benchmarks/bench_synth.py                                  # 4 drives x 10 frames at 621x188
-    python benchmarks/bench_synth.py --repeat 3                       # the same, 1 and all processes in turn, 3 times
-    python benchmarks/bench_synth.py --drives 40 --frames 40 --processes all --settings velodyne
+    python -m benchmarks.bench_synth                                  # 4 drives x 10 frames at 621x188
+    python -m benchmarks.bench_synth --repeat 3                       # the same, 1 and all processes in turn, 3 times
+    python -m benchmarks.bench_synth --drives 40 --frames 40 --processes all --settings velodyne
 
 Each run writes its drives with `bevmod_synth.generate` into a fresh folder,
 so a figure includes the scene, the PNG encoding, the tracklets, the OXTS and
@@ -23,17 +23,16 @@ import argparse
 import contextlib
 import multiprocessing
 import os
-import platform
 import resource
 import tempfile
 import time
 from collections.abc import Iterator
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from benchmarks.common import machine
 from bevmod_core.geometry import invert
 from bevmod_core.workers import usable_cpus
 from bevmod_synth import SynthConfig, generate, parse_size
@@ -49,25 +48,6 @@ SETTINGS = {
     "flow": {"write_velodyne": True, "write_flow": True},
 }
 LABELS = {"camera": "camera only", "velodyne": "camera + Velodyne", "flow": "camera + Velodyne + flow"}
-
-
-def machine() -> str:
-    versions = []
-    for name in ("numpy", "opencv-python-headless"):
-        try:
-            versions.append(f"{name} {version(name)}")
-        except PackageNotFoundError:
-            versions.append(f"{name} absent")
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    return (
-        f"{platform.platform()}, {cpu}, {os.cpu_count()} CPUs ({usable_cpus()} usable),"
-        f" python {platform.python_version()}, " + ", ".join(versions)
-    )
 
 
 def load() -> str:

@@ -1,6 +1,6 @@
 """What checking every read costs: training's sample preparation with this tree's readers against an earlier tree's.
 
-    python benchmarks/bench_verified_reads.py --before REV [--rounds 5] [--out docs/results/reliability.json]
+    python -m benchmarks.bench_verified_reads --before REV [--rounds 5] [--out docs/results/reliability.json]
 
 Training reads each sample once, from the labels MCAP and the flow cache
 (`bevmod_train.data.prepare`: two decoded frames' worth of chunks, a BEV grid,
@@ -77,9 +77,7 @@ def main() -> None:
         print(*prepare_rates(*args.measure, repeats=2))
         return
 
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from common import machine
-
+    from benchmarks.common import machine
     from bevmod_core import __version__
     from bevmod_flow import FlowConfig, flow_cache
     from bevmod_label import label_kitti

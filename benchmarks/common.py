@@ -17,31 +17,33 @@ import os
 import platform
 from collections.abc import Iterator
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from bevmod_core.flowcache import FlowCacheReader
-from bevmod_core.kitti import VEHICLE_CLASSES
-from bevmod_core.labels import LabelsReader, class_layer_value
-from bevmod_core.samples import usable_samples
-from bevmod_eval.scoring import EvalFrames
-from bevmod_eval.selection import GroundTruth
-from bevmod_model import Checkpoint, Predictor, load_checkpoint
 from bevmod_synth.config import DATE
+
+VECTOR_FLAGS = ("avx2", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")  # what decides the fastest path on a CPU
 
 
 def machine() -> str:
-    """The machine a figure was measured on: platform, CPU model, cores and threads, load, library versions."""
-    cpu = platform.processor() or platform.machine()
+    """The machine a figure was measured on: platform, CPU model and the flags that decide its fastest path, cores,
+    load, and the versions of the libraries that shape the figures (those installed)."""
+    cpu, flags = platform.processor() or platform.machine(), "flags unknown"
     with contextlib.suppress(OSError):
         lines = Path("/proc/cpuinfo").read_text().splitlines()
         cpu = next((line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")), cpu)
+        found = next((line.split(":", 1)[1].split() for line in lines if line.startswith("flags")), [])
+        flags = " ".join(f for f in VECTOR_FLAGS if f in found) or "no AVX2"
+    libraries = []
+    for name in ("torch", "numpy", "opencv-python-headless", "h5py", "openvino", "onnxruntime"):
+        with contextlib.suppress(PackageNotFoundError):
+            libraries.append(f"{name} {version(name)}")
     return (
-        f"{platform.platform()} | {cpu} | {os.cpu_count()} CPUs, torch threads {torch.get_num_threads()} | "
-        f"{load_average()} | python {platform.python_version()}, torch {torch.__version__}, numpy {np.__version__}"
+        f"{platform.platform()} | {cpu} ({flags}) | {os.cpu_count()} CPUs | {load_average()} | "
+        f"python {platform.python_version()}, {', '.join(libraries)}"
     )
 
 
@@ -103,7 +105,13 @@ class ScoredFrames:
     """``for frame in ScoredFrames(args)``: every frame of the drives, batched through the network (precision auto)."""
 
     def __init__(self, args: argparse.Namespace):
-        self.checkpoint: Checkpoint = load_checkpoint(args.checkpoint)
+        # Imported here, so that the stages' benchmarks need only their own stage's packages to import this module.
+        from bevmod_core.flowcache import FlowCacheReader
+        from bevmod_core.labels import LabelsReader
+        from bevmod_core.samples import usable_samples
+        from bevmod_model import load_checkpoint
+
+        self.checkpoint = load_checkpoint(args.checkpoint)
         self.threshold = self.checkpoint.record.threshold
         self.labels, self.flow = LabelsReader(args.labels), FlowCacheReader(args.flow)
         self.samples = [
@@ -112,6 +120,14 @@ class ScoredFrames:
         self.grid = self.checkpoint.config.grid
 
     def __iter__(self) -> Iterator[ScoredFrame]:
+        import torch
+
+        from bevmod_core.kitti import VEHICLE_CLASSES
+        from bevmod_core.labels import class_layer_value
+        from bevmod_eval.scoring import EvalFrames
+        from bevmod_eval.selection import GroundTruth
+        from bevmod_model import Predictor
+
         predictor = Predictor(self.checkpoint, "cpu", "auto")
         truth = GroundTruth(self.labels, self.grid, {name: class_layer_value(name) for name in VEHICLE_CLASSES})
         frames = EvalFrames(self.labels, self.flow, self.samples, self.checkpoint.config)

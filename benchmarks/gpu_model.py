@@ -1,8 +1,8 @@
 """BEV-MODNet on a CUDA GPU: parameters, FLOPs and latency of every variant, fp32 and bf16 autocast.
 
-    python benchmarks/gpu_model.py              # every variant, 832x256 and 1242x375, batch 1 and 16
-    python benchmarks/gpu_model.py --budget 120 # stop starting new measurements after 120 s
-    python benchmarks/gpu_model.py --dry-run    # no GPU: every step on the CPU with a narrow network, to check it runs
+    python -m benchmarks.gpu_model              # every variant, 832x256 and 1242x375, batch 1 and 16
+    python -m benchmarks.gpu_model --budget 120 # stop starting new measurements after 120 s
+    python -m benchmarks.gpu_model --dry-run    # no GPU: every step on the CPU with a narrow network, to check it runs
 
 The same variants, sizes and FLOP count as ``bench_model.py``; on the GPU the
 figures are for channels_last under ``torch.inference_mode``, in fp32 (TF32
@@ -33,8 +33,7 @@ from collections.abc import Callable, Iterator
 
 import torch
 
-# bench_model.py sits beside this script, so `python benchmarks/gpu_model.py` finds it on sys.path.
-from bench_model import (
+from benchmarks.bench_model import (
     SIZES,
     VARIANTS,
     config_of,
@@ -45,8 +44,7 @@ from bench_model import (
     pass_seconds,
     random_inputs,
 )
-from bench_speed import ROWS, network_section
-
+from benchmarks.bench_speed import ROWS, network_section
 from bevmod_core.grid import BEVGrid
 from bevmod_model import ModelConfig, build_model
 
