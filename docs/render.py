@@ -61,10 +61,24 @@ def render_page(text: str) -> str:
     return BLOCK.sub(block, text)
 
 
+def trimmed(report: dict) -> dict:
+    """A `bevmod eval` report.json without its PR curves' points (their AP stays): what docs/results/ keeps."""
+    for result in report.get("checkpoints", {}).values():
+        for curve in result.get("metrics", {}).get("pr_curves", {}).values():
+            for key in ("thresholds", "precision", "recall", "iou"):
+                curve.pop(key, None)
+    return report
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="change nothing; exit 1 where a block is out of date")
+    parser.add_argument("--trim", nargs=2, metavar=("REPORT", "OUT"), help="keep a report.json as a result file")
     args = parser.parse_args(argv)
+    if args.trim:
+        report, out = map(Path, args.trim)
+        out.write_text(json.dumps(trimmed(json.loads(report.read_text())), indent=1) + "\n")
+        return 0
     stale = []
     for page in pages():
         if not page.is_file():
