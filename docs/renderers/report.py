@@ -132,4 +132,14 @@ def demo(data: dict[str, Any]) -> str:
             f"{_pct(row['moving_ap'])} | {_pct(row['static_iou'])} | {'n/a' if fps is None else f'{fps:.1f}'} | "
             f"{'n/a' if pipeline is None else f'{pipeline:.1f}'} |"
         )
-    return "\n".join(lines) + "\n\n" + _made_by(data)
+    return "\n".join(lines) + "\n\n" + _made_by(data) + _load(data)
+
+
+def _load(data: dict[str, Any]) -> str:
+    """Where the fps were timed on a busy machine, say so: other work slows them, not the accuracy."""
+    loads = [r["speed"].get("load_average_1min") for r in data["checkpoints"].values() if r.get("speed")]
+    cores = data["meta"]["device"].get("cpu_count") or 1
+    worst = max((x for x in loads if x is not None), default=0.0)
+    if worst <= cores:
+        return ""
+    return f" The fps were timed at a load average of {worst:.1f} on {cores} cores (other work running): they are low."
