@@ -240,7 +240,8 @@ def test_a_full_disk_before_the_first_checkpoint_is_one_error_and_the_rerun_fini
         line = error.value.one_line()
         assert line.startswith(f"{out / 'last.pt'}: cannot write the output: no space left on the device")
         assert needed_mb(line) == pytest.approx(checkpoint_mb, rel=0.05)
-        assert sorted(p.name for p in out.iterdir()) == [".lock", "log.txt", "run.json"]  # nothing half-written
+        written = sorted(p.name for p in out.iterdir())
+        assert written == [".lock", "config.toml", "log.txt", "run.json"]  # nothing half-written
 
         _grow(fs, "128m")
         summary = train(three_drives.labels, three_drives.flow, out, config_())  # the same command, restarted
