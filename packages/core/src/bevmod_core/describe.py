@@ -168,7 +168,17 @@ def _tensors(value: Any) -> list[Any]:
     return []
 
 
-RUN_FILES = ("run.json", "log.txt", "last.pt", "best.pt", "state.pt", "metrics.jsonl", "metrics.csv", "curves.png")
+RUN_FILES = (
+    "run.json",
+    "config.toml",
+    "log.txt",
+    "last.pt",
+    "best.pt",
+    "state.pt",
+    "metrics.jsonl",
+    "metrics.csv",
+    "curves.png",
+)
 
 
 def describe_run(path: Path) -> dict[str, Any]:
