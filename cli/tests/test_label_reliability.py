@@ -182,7 +182,8 @@ def test_kill_9_of_a_worker_is_one_line_and_the_rerun_resumes(long_drives, tmp_p
     os.kill(pid, signal.SIGKILL)
     _, stderr = process.communicate(timeout=120)
     assert process.returncode == 1
-    assert f"while labelling drive {drive} (killed by SIGKILL" in the_error_line(stderr)
+    line = the_error_line(stderr)
+    assert f"{drive}: a worker process died (killed by SIGKILL" in line and "while labelling this drive" in line
     rerun = bevmod_ok("label", str(long_drives), "--out", str(out), "--workers", "2")
     assert "reused from earlier runs" in rerun.stdout and not out.with_name("x.mcap.parts").exists()
 
