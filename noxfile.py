@@ -101,7 +101,7 @@ def reliability(session: nox.Session) -> None:
 @nox.session
 def lint(session: nox.Session) -> None:
     """ruff (lint and formatting), and the figures of the docs against their result files."""
-    session.install("ruff>=0.6")
+    session.install("ruff==0.17.8")  # pinned: a newer release formats differently (Markdown code blocks too)
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
     session.run("python", "docs/render.py", "--check")
@@ -111,7 +111,7 @@ def lint(session: nox.Session) -> None:
 def typecheck(session: nox.Session) -> None:
     """mypy over every package's sources."""
     install(session, members()["bevmod"])
-    session.install("mypy>=1.10")
+    session.install("mypy==2.5.0")
     sources = [str((f / "src").relative_to(ROOT)) for f in members().values()]
     session.run("mypy", *sources, *session.posargs)
 

@@ -42,7 +42,7 @@ DRIVES = typer.Option(
 )
 CONFIG = typer.Option(
     "--config",
-    help="A TOML file of training configuration fields ([model] and [model.grid] tables for the network); a run "
+    help="A TOML file of training configuration fields (\\[model] and \\[model.grid] tables for the network); a run "
     "folder's config.toml repeats that run.",
 )
 SETS = typer.Option(

@@ -7,11 +7,14 @@ import pytest
 import torch
 
 from bevmod_core.errors import ConfigError
+from bevmod_core.geometry import make_transform, rot_x, rot_y
 from bevmod_core.grid import BEVGrid
-from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD, rgb_tensor
+from bevmod_model.egomotion import ego_motion_channels
+from bevmod_model.inputs import IMAGENET_MEAN, IMAGENET_STD, flow_tensor, rgb_tensor
 from bevmod_train.transforms import (
     flip_about_principal_point,
     flip_flow,
+    flipped,
     flipped_projection,
     jitter,
     zoomed,
@@ -123,3 +126,25 @@ def test_zoom_is_refused_for_a_view_transform_that_does_not_take_the_camera():
     with pytest.raises(ConfigError, match="does not take it"):
         preset("tiny", "flow", zoom=0.1)
     assert preset("tiny", "depth", zoom=0.1).zoom == 0.1
+
+
+def test_flipped_ego_motion_fields_are_those_of_the_mirrored_world():
+    """The derotated flow and tau of a wall 12 m ahead, flipped, are what the camera sees in the mirror world."""
+    size = (WIDTH, HEIGHT)
+
+    def ego_fields_of(motion: np.ndarray) -> torch.Tensor:
+        u, v = np.meshgrid(np.arange(WIDTH, dtype=np.float64), np.arange(HEIGHT, dtype=np.float64))
+        pixels = np.stack([u, v, np.ones_like(u)], axis=-1)
+        points = 12.0 * pixels @ np.linalg.inv(P[:, :3]).T
+        moved = (points @ motion[:3, :3].T + motion[:3, 3]) @ P[:, :3].T
+        flow = (moved[..., :2] / moved[..., 2:3] - u[..., None] * [1, 0] - v[..., None] * [0, 1]).astype(np.float32)
+        return torch.from_numpy(ego_motion_channels(flow_tensor(flow, size).numpy(), P, motion))
+
+    motion = make_transform(rot_y(0.03) @ rot_x(0.01), [0.3, -0.05, -1.1])
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])
+    item = {"rgb": torch.zeros(3, HEIGHT, WIDTH), "motion": ego_fields_of(motion), "depth": torch.zeros(HEIGHT, WIDTH),
+            "target": torch.zeros(2, 4, 4, dtype=torch.bool), "P": torch.from_numpy(P.astype(np.float32))}  # fmt: skip
+    seen_flipped = flipped(item, bev_target=True, motion="flow")["motion"]
+    in_the_mirror = ego_fields_of(mirror @ motion @ mirror)
+    inside = slice(10, WIDTH - 10)  # the flip brings zeros in at the border
+    torch.testing.assert_close(seen_flipped[..., inside], in_the_mirror[..., inside], atol=2e-4, rtol=0)

@@ -34,6 +34,11 @@ def invert(T: np.ndarray) -> np.ndarray:
     return make_transform(R.T, -R.T @ t)
 
 
+def camera_motion(T_world_previous: np.ndarray, T_world_current: np.ndarray) -> np.ndarray:
+    """``T_current_previous``: a sensor's motion between two poses, taking its earlier coordinates to its later ones."""
+    return invert(np.asarray(T_world_current, np.float64)) @ np.asarray(T_world_previous, np.float64)
+
+
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 transform to (N, 3) points."""
     points = np.asarray(points, dtype=np.float64)

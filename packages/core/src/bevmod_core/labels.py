@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from bevmod_core.errors import DamagedArtifactError, InputError
+from bevmod_core.geometry import camera_motion
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.tracklets import OBJECT_TYPES
 from bevmod_core.mcapcheck import check_summary, chunk_records, metadata_json
@@ -253,6 +254,19 @@ class LabelsReader:
         if any(link not in T for link in chain):
             raise InputError(f"{drive} frame {frame}: /tf lacks world -> camera transforms", self.path)
         return T[chain[0]] @ T[chain[1]] @ T[chain[2]]
+
+    def camera_motion(self, drive: str, frame: int) -> np.ndarray:
+        """Camera 2's motion from frame - 1 to ``frame`` (`bevmod_core.geometry.camera_motion`), from their poses."""
+        try:
+            return camera_motion(self.T_world_camera(drive, frame - 1), self.T_world_camera(drive, frame))
+        except DamagedArtifactError:
+            raise
+        except InputError as exc:
+            raise InputError(
+                f"{drive} frame {frame} has no camera motion: {exc.message}",
+                self.path,
+                hint="a network with ego-motion inputs needs both frames' poses",
+            ) from None
 
     def camera(self, drive: str) -> CameraInfo:
         try:

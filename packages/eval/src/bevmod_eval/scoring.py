@@ -56,7 +56,8 @@ class EvalFrames(Dataset):
         motion = self.config.motion
         previous = labels.image(s.drive, s.frame - 1) if motion == "rgb_prev" else None
         field = flow.flow(s.drive, s.frame) if motion == "flow" else None
-        return network_inputs(self.config, labels.image(s.drive, s.frame), self.cameras[s.drive], previous, field)
+        ego = labels.camera_motion(s.drive, s.frame) if self.config.ego_motion else None
+        return network_inputs(self.config, labels.image(s.drive, s.frame), self.cameras[s.drive], previous, field, ego)
 
 
 @dataclass

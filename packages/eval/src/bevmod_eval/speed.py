@@ -101,14 +101,15 @@ def pipeline_speed(
     for count, frame in enumerate(frames[1:]):
         if count == warmup:
             timer.reset()
-        with timer("read"):
+        with timer("read"):  # the pose, as a car's odometry would hand it over
             image = labels.image(drive, frame)
+            ego = labels.camera_motion(drive, frame) if predictor.config.ego_motion else None
         field = None
         if predictor.config.motion == "flow":
             with timer("flow"):
                 field = predictor.flow_field(previous, image)
         with timer("inputs"):
-            batch = {key: value[None] for key, value in predictor.inputs(image, P, previous, field).items()}
+            batch = {key: value[None] for key, value in predictor.inputs(image, P, previous, field, ego).items()}
         with timer("network"):
             prob = predictor.network(batch)
         with timer("ipm"):

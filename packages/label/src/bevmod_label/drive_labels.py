@@ -64,7 +64,8 @@ class DriveResult:
     content_sha256: str
     counts: ClassCounts
     overrides_applied: dict[int, int] = field(default_factory=dict)  # override number -> object-frames set
-    decisions: list[dict[str, Any]] = field(default_factory=list)  # one per track: bevmod.dataset's drives (README, "The MCAP")
+    # one per track: bevmod.dataset's drives (docs/design.md, "The labels MCAP")
+    decisions: list[dict[str, Any]] = field(default_factory=list)
     depth_frames: int = 0  # frames with a LiDAR depth map (0: no Velodyne scans, or depth off)
 
     def to_dict(self) -> dict[str, Any]:

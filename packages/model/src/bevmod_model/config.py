@@ -9,6 +9,7 @@ from typing import Any
 from bevmod_core.errors import ConfigError
 from bevmod_core.grid import BEVGrid
 from bevmod_core.kitti.calib import KITTI_CAMERA_HEIGHT
+from bevmod_model.egomotion import EGO_CHANNELS
 
 MOTION_CHANNELS = {"flow": 2, "rgb_prev": 3, "none": 0}
 HEADS = ("bev", "front")
@@ -23,6 +24,9 @@ class ModelConfig:
     """Everything that decides the network's shape; stored in every checkpoint."""
 
     motion: str = "flow"  # "flow" (u, v), "rgb_prev" (the previous frame), "none" (RGB only, an ablation)
+    # motion "flow": the flow derotated by the camera's known motion, and that motion's translational field, as the
+    # motion stream's four channels in place of the raw flow (`bevmod_model.egomotion`); needs the frames' poses
+    ego_motion: bool = False
     head: str = "bev"  # "bev": logits on the grid; "front": logits in the image plane (the IPM baseline)
     view_transform: str = "learned"  # head "bev": "learned" | "ipm" | "lift"; head "front": "none"
     input_size: tuple[int, int] = (832, 256)  # (width, height) the frames are resized to
@@ -42,6 +46,8 @@ class ModelConfig:
         object.__setattr__(self, "decoder_widths", tuple(self.decoder_widths))
         if self.motion not in MOTION_CHANNELS:
             raise ConfigError(f"motion input {self.motion!r} is not one of {', '.join(MOTION_CHANNELS)}")
+        if self.ego_motion and self.motion != "flow":
+            raise ConfigError(f"ego_motion inputs derotate the flow: they need motion 'flow', not {self.motion!r}")
         if self.head not in HEADS:
             raise ConfigError(f"head {self.head!r} is not one of {', '.join(HEADS)}")
         if self.view_transform not in VIEW_TRANSFORMS:
@@ -68,7 +74,7 @@ class ModelConfig:
 
     @property
     def motion_channels(self) -> int:
-        return MOTION_CHANNELS[self.motion]
+        return MOTION_CHANNELS[self.motion] + (EGO_CHANNELS if self.ego_motion else 0)
 
     @property
     def output_size(self) -> tuple[int, int]:

@@ -6,6 +6,10 @@
   a flow field means the same at every resolution and resizing it to the
   input size needs no rescaling. Values are small (KITTI's largest motions,
   ~100 px of 1242, give ~0.1); the first BatchNorm rescales them.
+- Ego-motion (``ModelConfig.ego_motion``): the flow derotated by the camera's
+  motion from the previous frame and that motion's translational field, four
+  channels normalised as the flow, computed on the input grid from the scaled
+  P (`bevmod_model.egomotion`).
 - Resizing is bilinear with pixel centres aligned (align_corners=False,
   antialiased when shrinking), the convention of
   `bevmod_core.kitti.calib.scale_projection`, which scales P to the same size.
@@ -20,6 +24,7 @@ from torch import Tensor
 
 from bevmod_core.kitti.calib import scale_projection
 from bevmod_model.config import ModelConfig
+from bevmod_model.egomotion import ego_motion_channels
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -59,25 +64,30 @@ def network_inputs(
     P: np.ndarray,
     previous: np.ndarray | None = None,
     flow: np.ndarray | None = None,
+    camera_motion: np.ndarray | None = None,
 ) -> dict[str, Tensor]:
     """One frame as the network of ``config`` takes it (no batch axis): ``rgb``, ``motion`` and ``P`` at the input size.
 
     ``image`` (and ``previous`` for motion "rgb_prev") RGB uint8 (H, W, 3);
     ``flow`` (h, w, 2) from the previous frame to this one, at any scale, for
-    motion "flow"; ``P`` (3, 4) projects into ``image``. ``motion`` is left out
+    motion "flow"; ``camera_motion`` (4, 4) from the previous frame's camera to
+    this one's (`bevmod_core.geometry.camera_motion`) for ego-motion inputs;
+    ``P`` (3, 4) projects into ``image``. ``motion`` is left out
     for motion "none". Training (before its augmentation), evaluation and
     prediction all make their inputs here.
     """
     height, width = image.shape[:2]
     size = config.input_size
-    item = {
-        "rgb": rgb_tensor(image, size),
-        "P": torch.from_numpy(scale_projection(P, (width, height), size).astype(np.float32)),
-    }
+    P_input = scale_projection(P, (width, height), size)
+    item = {"rgb": rgb_tensor(image, size), "P": torch.from_numpy(P_input.astype(np.float32))}
     if config.motion == "flow":
         if flow is None:
             raise ValueError("motion 'flow' needs the flow field from the previous frame")
         item["motion"] = flow_tensor(flow, size)
+        if config.ego_motion:
+            if camera_motion is None:
+                raise ValueError("ego-motion inputs need the camera's motion from the previous frame")
+            item["motion"] = torch.from_numpy(ego_motion_channels(item["motion"].numpy(), P_input, camera_motion))
     elif config.motion == "rgb_prev":
         if previous is None:
             raise ValueError("motion 'rgb_prev' needs the previous frame")

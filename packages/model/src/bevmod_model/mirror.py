@@ -62,8 +62,8 @@ def mirrored_inputs(batch: dict[str, Tensor], motion: str) -> dict[str, Tensor]:
     out = {"rgb": mirror_image(batch["rgb"], P), "P": mirrored_projection(P).to(P.dtype)}
     if "motion" in batch:
         out["motion"] = mirror_image(batch["motion"], P)
-        if motion == "flow":
-            out["motion"][:, 0] *= -1
+        if motion == "flow":  # the u of each field: the flow's, or the derotated flow's and tau's (ego-motion)
+            out["motion"][:, 0::2] *= -1
     return out
 
 

@@ -110,14 +110,22 @@ class Predictor:
         return self.flow(previous, image).astype(FLOW_DTYPE).astype(np.float32)
 
     def inputs(
-        self, image: np.ndarray, P: np.ndarray, previous: np.ndarray | None = None, field: np.ndarray | None = None
+        self,
+        image: np.ndarray,
+        P: np.ndarray,
+        previous: np.ndarray | None = None,
+        field: np.ndarray | None = None,
+        camera_motion: np.ndarray | None = None,
     ) -> dict[str, Tensor]:
-        """The network's inputs for one frame (no batch axis); flow is computed when needed and not given."""
+        """The network's inputs for one frame (no batch axis); flow is computed when needed and not given.
+
+        ``camera_motion`` (`bevmod_core.geometry.camera_motion`) for a network with ego-motion inputs.
+        """
         if self.config.motion == "flow" and field is None:
             if previous is None:
                 raise ValueError("motion 'flow' needs the previous frame (or its flow field)")
             field = self.flow_field(previous, image)
-        return network_inputs(self.config, image, P, previous, field)
+        return network_inputs(self.config, image, P, previous, field, camera_motion)
 
     def network(self, batch: dict[str, Tensor]) -> Tensor:
         """Probabilities (B, 2, ...) in the head's space: the BEV grid, or the image plane for head "front"."""
@@ -154,10 +162,16 @@ class Predictor:
         return self.to_bev(prob, batch["P"]), front
 
     def __call__(
-        self, image: np.ndarray, P: np.ndarray, previous: np.ndarray | None = None, field: np.ndarray | None = None
+        self,
+        image: np.ndarray,
+        P: np.ndarray,
+        previous: np.ndarray | None = None,
+        field: np.ndarray | None = None,
+        camera_motion: np.ndarray | None = None,
     ) -> Prediction:
-        """One frame: RGB uint8 ``image``, ``P`` (3, 4) projecting into it, its predecessor (and optionally its flow)."""
-        batch = {key: value[None] for key, value in self.inputs(image, P, previous, field).items()}
+        """One frame: RGB uint8 ``image``, ``P`` (3, 4) projecting into it, its predecessor (and optionally its flow),
+        the camera's motion from the predecessor for a network with ego-motion inputs."""
+        batch = {key: value[None] for key, value in self.inputs(image, P, previous, field, camera_motion).items()}
         bev, front = self.batch(batch)
         return Prediction(
             bev=bev[0].cpu().numpy(), front=None if front is None else front[0].cpu().numpy(), threshold=self.threshold

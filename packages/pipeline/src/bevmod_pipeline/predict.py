@@ -23,7 +23,7 @@ import numpy as np
 
 from bevmod_core.atomic import atomic_path, exclusive_lock, writable_folder
 from bevmod_core.errors import ConfigError, InputError
-from bevmod_core.geometry import invert
+from bevmod_core.geometry import camera_motion, invert
 from bevmod_core.grid import GridResampler
 from bevmod_core.kitti import KittiDrive, find_drives
 from bevmod_core.kitti.drive import DRIVE_DIR, matches
@@ -130,7 +130,8 @@ def predict(
                 if predictor.needs_previous and (previous is None or previous.frame != frame.frame - 1):
                     previous, counts["skipped"] = frame, counts["skipped"] + 1
                     continue
-                prediction = predictor(frame.image, frame.P, None if previous is None else previous.image)
+                ego = _camera_motion(previous, frame, source) if predictor.config.ego_motion else None
+                prediction = predictor(frame.image, frame.P, None if previous is None else previous.image, None, ego)
                 previous = frame
                 bev = prediction.bev
                 detections = tracker.update(extract_objects(bev[0], config.grid, predictor.threshold),
@@ -156,6 +157,14 @@ def predict(
                              "predecessor)", source)  # fmt: skip
     return PredictSummary(out_dir, seconds=time.perf_counter() - started, device=str(predictor.device),
                           runtime=str(predictor.runtime_choice), **counts)  # fmt: skip
+
+
+def _camera_motion(previous: Frame | None, frame: Frame, source: Path) -> np.ndarray:
+    """The camera's motion from ``previous`` to ``frame``, which a network with ego-motion inputs takes."""
+    if previous is None or previous.T_world_camera is None or frame.T_world_camera is None:
+        raise InputError(f"{frame.drive} frame {frame.frame} has no camera poses (OXTS or /tf)", source,
+                         hint="the checkpoint's network takes ego-motion inputs, made from the poses")  # fmt: skip
+    return camera_motion(previous.T_world_camera, frame.T_world_camera)
 
 
 def _bytes_per_frame(cells: int) -> int:

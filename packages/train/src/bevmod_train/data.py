@@ -101,7 +101,7 @@ class PreparedSamples:
 
     samples: list[Sample]
     rgb: torch.Tensor  # (N, 3, H, W) normalised as network_inputs makes it
-    motion: torch.Tensor | None  # (N, 2|3, H, W): flow or the previous frame; None for motion "none"
+    motion: torch.Tensor | None  # (N, 2|3|4, H, W): flow, the previous frame or ego-motion fields; None for "none"
     P: torch.Tensor  # (N, 3, 4) float32, projecting into the input
     target: torch.Tensor  # (N, 2, rows, cols) bool: moving, static
     depth: torch.Tensor  # (N, H, W) LiDAR depth per input pixel (camera z, m), 0 where no return
@@ -148,7 +148,8 @@ class _RawSamples(Dataset):
         image = labels.image(s.drive, s.frame)
         previous = labels.image(s.drive, s.frame - 1) if model.motion == "rgb_prev" else None
         field = flow.flow(s.drive, s.frame) if model.motion == "flow" else None
-        item = network_inputs(model, image, self.cameras[s.drive].P, previous, field)
+        ego = labels.camera_motion(s.drive, s.frame) if model.ego_motion else None
+        item = network_inputs(model, image, self.cameras[s.drive].P, previous, field, ego)
         size = model.input_size
         if self.resample is None:
             front = labels.front_view(s.drive, s.frame)

@@ -58,7 +58,7 @@ def flip_flow(flow: np.ndarray, cx: float) -> np.ndarray:
 def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dict[str, torch.Tensor]:
     """A sample at the input size, mirrored about its principal point: images, flow (u negated), depth, target, P.
 
-    ``item`` holds rgb (3, H, W), motion (flow (2, H, W) or the previous frame), depth (H, W), target (2, ...)
+    ``item`` holds rgb (3, H, W), motion (flow (2, H, W), ego-motion fields (4, H, W) or the previous frame), depth (H, W), target (2, ...)
     and P (3, 4) projecting into the input, perhaps cell_weight (rows, cols); a BEV target and its cell weights
     mirror about x = 0, an image-plane target like the images.
     """
@@ -68,8 +68,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
     out["rgb"] = _flip_channels(item["rgb"], cx)
     if "motion" in item:
         out["motion"] = _flip_channels(item["motion"], cx)
-        if motion == "flow":
-            out["motion"][0] *= -1
+        if motion == "flow":  # the u of each field: the flow's, or the derotated flow's and tau's (ego-motion)
+            out["motion"][0::2] *= -1
     out["depth"] = torch.from_numpy(flip_about_principal_point(item["depth"].numpy(), cx, nearest=True))
     if bev_target:
         out["target"] = item["target"].flip(-1)
@@ -85,7 +85,8 @@ def flipped(item: dict[str, torch.Tensor], bev_target: bool, motion: str) -> dic
 def zoomed(item: dict[str, torch.Tensor], scale: float, bev_target: bool, motion: str) -> dict[str, torch.Tensor]:
     """A sample at the input size seen with ``scale`` times the focal length, about the principal point.
 
-    Images and flow bilinear (flow values times ``scale``: its displacements grow with the image), depth and an
+    Images and flow bilinear (flow values times ``scale``: its displacements grow with the image; so do the
+    ego-motion fields, exactly), depth and an
     image-plane target nearest; what the zoom brings in from beyond the frame is 0 (mean colour, no flow, no
     return). P becomes ``A P``.
     """
