@@ -58,11 +58,13 @@ def drive_names(first: int, count: int) -> list[str]:
     return [f"{DATE}_drive_{n:04d}_sync" for n in range(first, first + count)]
 
 
-def study_commands(doc: str | None) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser]:
+def study_commands(
+    doc: str | None,
+) -> tuple[argparse.ArgumentParser, argparse.ArgumentParser, argparse._SubParsersAction]:
     """A training study's command line: `data DIR [--workers N]` and `run DIR NAME [--set FIELD=VALUE]...`.
 
-    ``--set`` takes what `bevmod train --set` takes (``epochs=8``, ``model.lift_pooling=mean``). Returns the parser
-    and its `run` parser, for the study's own options.
+    ``--set`` takes what `bevmod train --set` takes (``epochs=8``, ``model.lift_pooling=mean``). Returns the parser,
+    its `run` parser and its subcommands, for the study's own options and commands.
     """
     parser = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     subparsers = parser.add_subparsers(dest="command", required=True)
@@ -73,7 +75,7 @@ def study_commands(doc: str | None) -> tuple[argparse.ArgumentParser, argparse.A
     one.add_argument("folder", type=Path)
     one.add_argument("name")
     one.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a training configuration field")
-    return parser, one
+    return parser, one, subparsers
 
 
 def record(folder: Path, row: dict[str, Any]) -> None:

@@ -72,7 +72,7 @@ def run(folder: Path, name: str, variant: str, training: str, changes: dict[str,
 
 
 def main() -> None:
-    parser, one = study_commands(__doc__)
+    parser, one, _ = study_commands(__doc__)
     one.add_argument("--variant", default="depth")
     one.add_argument("--train", choices=sorted(TRAINING), default="many", dest="training")
     args = parser.parse_args()

@@ -85,7 +85,7 @@ def run(folder: Path, name: str, drives: int, changes: dict[str, Any]) -> None:
 
 
 def main() -> None:
-    parser, one = study_commands(__doc__)
+    parser, one, _ = study_commands(__doc__)
     one.add_argument("--drives", type=int, choices=range(1, len(POOL) + 1), metavar=f"1..{len(POOL)}", default=72)
     args = parser.parse_args()
     if args.command == "data":
