@@ -145,6 +145,7 @@ def _run(
         "depth_supervision": depth_supervision,
         "processes": processes.world,
         "device": str(processes.device),
+        "precision": computed_precision(config, processes.device),  # what --precision auto chose on this hardware
         "provenance": provenance,
     }
     log = RunLog(run_dir / "log.txt", progress.log) if processes.is_main else (lambda message: None)
@@ -342,7 +343,8 @@ def _log_setup(
     model, grid = config.model, config.model.grid
     log(
         f"bevmod train: preset {config.preset}, variant {config.variant}, {config.epochs} epochs, batch "
-        f"{config.batch_size} over {processes.world} process(es) on {processes.device} ({torch.get_num_threads()} "
+        f"{config.batch_size} over {processes.world} process(es) on {processes.device} in {run['precision']} "
+        f"({torch.get_num_threads()} "
         f"threads; samples prepared by {config.workers} worker processes), {config.optimizer} "
         f"lr {config.lr} ({config.schedule})"
     )
@@ -371,6 +373,11 @@ def _log_setup(
     )
     if config.class_weights:
         log("cells of " + ", ".join(f"{name} x{w:g}" for name, w in config.class_weights) + " in the BCE")
+
+
+def computed_precision(config: TrainConfig, device: torch.device) -> str:
+    """The precision the run computes in: fp32, bf16 or fp16 (``config.precision`` resolved on ``device``)."""
+    return {None: "fp32", torch.bfloat16: "bf16", torch.float16: "fp16"}[_amp_dtype(config, device)]
 
 
 def _amp_dtype(config: TrainConfig, device: torch.device) -> torch.dtype | None:
