@@ -87,7 +87,8 @@ def test_the_runs_trained_side_by_side_each_named_in_its_lines_and_bars(chain, s
         log = (chain.runs[variant] / "log.txt").read_text()
         assert "epoch 1/1: train loss" in log and f"{variant}: epoch" not in log  # the run's own log, as it wrote it
         # its share of the cores for the whole run, whatever the other does: recorded with the run
-        assert f"on cpu ({threads} threads;" in log
+        precision = json.loads((chain.runs[variant] / "run.json").read_text())["precision"]  # what auto chose here
+        assert f"on cpu in {precision} ({threads} threads;" in log
         assert load_checkpoint(chain.runs[variant] / "best.pt").record.train_config["threads"] == threads
     assert [line.split(": ")[0] for line in chain.steps[3:5]] == ["train depth", "train front"]
 
