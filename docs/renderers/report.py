@@ -87,7 +87,7 @@ def table2(data: dict[str, Any]) -> str:
         )
     _bold_best(rows, range(1, 7))
     lines = [header, "|" + "---|" * 12, *("| " + " | ".join(r) + " |" for r in rows)]
-    return "\n".join(lines) + "\n\n" + _made_by(data)
+    return "\n".join(lines) + "\n\n" + _made_by(data) + _load(data)
 
 
 def table3(data: dict[str, Any]) -> str:
@@ -115,7 +115,7 @@ def summary(data: dict[str, Any]) -> str:
             f"| {SHORT.get(_variant(meta), row['variant'])} | {_pct(row['mean_iou_moving_static'])} | "
             f"{_pct(row['moving_iou'])} | {_pct(row['moving_ap'])} | {'–' if fps is None else f'{fps:.0f}'} |"
         )
-    return "\n".join(lines) + "\n\n" + _made_by(data)
+    return "\n".join(lines) + "\n\n" + _made_by(data) + _load(data)
 
 
 def demo(data: dict[str, Any]) -> str:
