@@ -38,6 +38,7 @@ from typing import Any
 
 from benchmarks.common import drive_names, machine, record, study_commands
 from bevmod_core import __version__
+from bevmod_core.flowcache import FlowCacheReader
 from bevmod_core.kitti import VEHICLE_CLASSES
 from bevmod_eval import EvalConfig, evaluate
 from bevmod_flow import FlowConfig, flow_cache
@@ -96,7 +97,9 @@ def run(folder: Path, name: str, changes: dict[str, Any], flow: str) -> None:
     minutes = (time.time() - started) / 60
     best = result.best
     precision = json.loads((out / "run.json").read_text())["precision"]
-    record(folder, {"name": name, "variant": config.variant, "seed": config.seed, "set": changes, "flow": flow,
+    with FlowCacheReader(folder / flow) as cache:
+        backend = cache.config["backend"]
+    record(folder, {"name": name, "variant": config.variant, "seed": config.seed, "set": changes, "flow": flow, "flow_backend": backend,
                     "ego_motion": config.model.ego_motion, "precision": precision, "train_minutes": round(minutes, 1),
                     "validation_moving_iou": None if best is None else best.moving_iou,
                     **judge(folder, out / "best.pt", out / "judged", flow), "machine": machine()})  # fmt: skip

@@ -1,6 +1,6 @@
 """The demo's runs judged on three unseen seeds (docs/results/unseen-seeds.json, `benchmarks.studies.unseen_seeds`).
 
-One row per run: its validation figure (where it chose its epoch and threshold) and its moving IoU on each unseen
+One row per run (its variant, the flow backend it trained on, with or without ego-motion inputs): its validation figure (where it chose its epoch and threshold) and its moving IoU on each unseen
 seed's drives, their minimum and mean, and the mean moving IoU at 30-40 m; then, per configuration, the mean over
 its training seeds and the spread of those seeds.
 """
@@ -21,25 +21,30 @@ def _pct(x: float | None) -> str:
 def render(data: dict[str, Any]) -> str:
     seeds = [str(s) for s in data["seeds"]]
     lines = [
-        "| run | variant | ego-motion | seed | validation | "
+        "| run | variant | flow | ego-motion | seed | validation | "
         + " | ".join(f"seed {s}" for s in seeds)
         + " | min | mean | 30-40 m |",
-        "|---|---|---|---:|---:|" + "---:|" * (len(seeds) + 3),
+        "|---|---|---|---|---:|---:|" + "---:|" * (len(seeds) + 3),
     ]
-    by_config: dict[tuple[str, bool], list[float]] = defaultdict(list)
+    by_config: dict[tuple[str, str, bool], list[float]] = defaultdict(list)
     for row in data["rows"]:
         figures = [row["seeds"][s]["moving_iou"] for s in seeds]
         far = statistics.fmean(row["seeds"][s]["moving_iou_per_range"][3] or 0.0 for s in seeds)
         lines.append(
-            f"| {row['name']} | `{row['variant']}` | {'yes' if row['ego_motion'] else 'no'} | {row['seed']} | "
+            f"| {row['name']} | `{row['variant']}` | {row['flow_backend']} | {'yes' if row['ego_motion'] else 'no'} | "
+            f"{row['seed']} | "
             f"{_pct(row['validation_moving_iou'])} | {' | '.join(_pct(f) for f in figures)} | "
             f"{_pct(row['min_moving_iou'])} | {_pct(row['mean_moving_iou'])} | {_pct(far)} |"
         )
-        by_config[(row["variant"], row["ego_motion"])].append(row["mean_moving_iou"])
-    lines += ["", "| variant | ego-motion | runs | mean over seeds | the runs' means |", "|---|---|---:|---:|---|"]
-    for (variant, ego), means in by_config.items():
+        by_config[(row["variant"], row["flow_backend"], row["ego_motion"])].append(row["mean_moving_iou"])
+    lines += [
+        "",
+        "| variant | flow | ego-motion | runs | mean over seeds | the runs' means |",
+        "|---|---|---|---:|---:|---|",
+    ]
+    for (variant, backend, ego), means in by_config.items():
         lines.append(
-            f"| `{variant}` | {'yes' if ego else 'no'} | {len(means)} | {_pct(statistics.fmean(means))} | "
+            f"| `{variant}` | {backend} | {'yes' if ego else 'no'} | {len(means)} | {_pct(statistics.fmean(means))} | "
             f"{', '.join(_pct(m) for m in means)} |"
         )
     machine = "; ".join(data["machines"])
