@@ -1,8 +1,8 @@
 """The demo's runs judged on three unseen seeds (docs/results/unseen-seeds.json, `benchmarks.studies.unseen_seeds`).
 
-One row per run (its variant, the flow backend it trained on, with or without ego-motion inputs): its validation figure (where it chose its epoch and threshold) and its moving IoU on each unseen
-seed's drives, their minimum and mean, and the mean moving IoU at 30-40 m; then, per configuration, the mean over
-its training seeds and the spread of those seeds.
+One row per run (its variant, the flow backend it trained on, with or without ego-motion inputs): its validation
+figure (where it chose its epoch and threshold), its moving IoU on each unseen seed's drives, their minimum and mean,
+and the mean moving IoU at 30-40 m; then, per configuration, the mean over its training seeds and each seed's.
 """
 
 from __future__ import annotations
