@@ -21,6 +21,6 @@ def render(data: dict[str, Any]) -> str:
         "",
         f"Cost: {cost} (medians of {data['rounds']} turns of each, taken in turns, on {data['workload']}{busy}).",
         "",
-        stamp(data["version"], data["date"], data["machine"], "python benchmarks/bench_verified_reads.py"),
+        stamp(data["version"], data["date"], data["machine"], "python -m benchmarks.bench_verified_reads"),
     ]
     return "\n".join(lines)
