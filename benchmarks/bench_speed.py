@@ -5,8 +5,9 @@
     python -m benchmarks.bench_speed --quick    # a smoke run: the tiny networks, batch 1 and 2, one round
     python -m benchmarks.bench_speed --rounds 2 --no-train --sizes tiny paper
 
-0. The default path of `bevmod eval` (``--runtime auto --precision auto``,
-   `bevmod_model.runtimes.choose_runtime`) beside torch fp32 eager and every
+0. The default path of `bevmod eval` at each batch (``--runtime auto --precision
+   auto``, `bevmod_model.runtimes.choose_runtime`; in fp32 on a CPU timed by
+   `fastest_fp32` in a fresh cache, as a first run here would) beside torch fp32 eager and every
    other path the project runs, for every variant (`depth`, `lift`, `flow`,
    `rgb_prev`, `front`) at the ``tiny`` preset's and the paper's sizes, batch 1
    and 16, through `bevmod_model.Predictor.network` (inputs to probabilities),
@@ -74,7 +75,7 @@ from bevmod_core.provenance import code_version
 from bevmod_model import OUTPUT_CHANNELS, BEVModNet, Checkpoint, ModelConfig, Predictor, TrainingRecord, build_model
 from bevmod_model.export import example_inputs, export_onnx
 from bevmod_model.runtime import cpu_has_bf16
-from bevmod_model.runtimes import GEOMETRIC_VIEWS, choose_runtime
+from bevmod_model.runtimes import GEOMETRIC_VIEWS, RuntimeChoice, choose_runtime
 
 CPU = torch.device("cpu")
 ROWS: list[tuple[str, ...]] = []  # the Markdown table, filled as the sections run
@@ -125,28 +126,24 @@ def keeps_decisions(runtime: str, precision: str) -> bool:
 
 def default_paths(
     checkpoint: Checkpoint, onnx_path: Path, size: str, batches: tuple[int, ...]
-) -> tuple[list[dict[str, Any]], dict[str, str]]:
-    """The default path first, then every other offered one: dicts of name, runtime, precision, run (a batch to
-    probabilities), the batches it runs at and whether it keeps the decisions; and name -> why for those that
-    cannot run here."""
+) -> tuple[list[dict[str, Any]], dict[str, str], dict[int, RuntimeChoice]]:
+    """Every offered path: dicts of name, runtime, precision, run (a batch to probabilities), the batches it runs
+    at, those it is the default at and whether it keeps the decisions; name -> why for those that cannot run
+    here; and the default's choice at each batch."""
     config = checkpoint.config
 
-    def predictor(runtime: str, precision: str) -> Predictor:
+    def predictor(runtime: str, precision: str, batch: int = 1) -> Predictor:
         calibration = [dict(zip(("rgb", "motion", "P"), example_inputs(config, 2), strict=True))] * 4
         copied = Checkpoint(copy.deepcopy(checkpoint.model), config, checkpoint.record, "bench")
         return Predictor(copied, CPU, precision, runtime=runtime, exported=onnx_path, flip_average=False,
-                         calibration=calibration if precision == "int8" else None)  # fmt: skip
+                         calibration=calibration if precision == "int8" else None, batch_size=batch)  # fmt: skip
 
-    default = predictor("auto", "auto")
-    choice = default.runtime_choice
-    paths = [{"name": f"default: {choice.runtime} {choice.precision}", "runtime": choice.runtime,
-              "precision": choice.precision, "why": choice.why, "default": True, "run": default.network,
-              "batches": batches, "keeps_decisions": keeps_decisions(choice.runtime, choice.precision)}]  # fmt: skip
+    # What `bevmod eval` would run at each batch: in fp32 on a CPU it times the runtimes itself (a fresh cache).
+    defaults = {b: predictor("auto", "auto", b).runtime_choice for b in batches}
+    paths: list[dict[str, Any]] = []
     problems: dict[str, str] = {}
     for runtime, precision in OFFERED:
         name = f"{runtime} {precision}"
-        if (runtime, precision) == (choice.runtime, choice.precision):
-            continue  # the default's row is this path
         if precision == "int8" and size != "tiny":
             problems[name] = "not run at this size (NNCF's quantization takes minutes per network)"
             continue
@@ -164,8 +161,9 @@ def default_paths(
         except BevmodError as exc:  # OpenVINO's bf16 of a view transform that computes cells from P, say
             problems[name] = exc.one_line()
             continue
-        path = {"name": name, "runtime": runtime, "precision": precision, "default": False, "run": made.network,
-                "batches": batches, "keeps_decisions": keeps_decisions(runtime, precision)}  # fmt: skip
+        default_at = [b for b, choice in defaults.items() if (choice.runtime, choice.precision) == (runtime, precision)]
+        path = {"name": name, "runtime": runtime, "precision": precision, "default_at": default_at,
+                "run": made.network, "batches": batches, "keeps_decisions": keeps_decisions(runtime, precision)}  # fmt: skip
         if runtime == "torch" and precision == "bf16" and not cpu_has_bf16():
             path["batches"] = batches[:1]
             path["note"] = "bf16 emulated on this CPU: batch 1 only"
@@ -175,7 +173,7 @@ def default_paths(
                 problems[name] = "OpenVINO compiles it in f32 on this CPU (no bf16): OpenVINO fp32, not timed apart"
                 continue
         paths.append(path)
-    return paths, problems
+    return paths, problems, defaults
 
 
 def time_paths(
@@ -204,6 +202,8 @@ def defaults_section(sizes: tuple[str, ...], batches: tuple[int, ...], rounds: i
     from bevmod_train import preset
 
     networks = RESULT.setdefault("defaults", [])
+    # A fresh cache, so that the default is the one a first `bevmod eval` on this machine times now.
+    os.environ["BEVMOD_CACHE"] = tempfile.mkdtemp(prefix="bevmod-bench-cache-")
     for size in sizes:
         for variant in DEFAULT_VARIANTS:
             if variant in SAME_NETWORK:
@@ -217,7 +217,7 @@ def defaults_section(sizes: tuple[str, ...], batches: tuple[int, ...], rounds: i
                 started = time.perf_counter()
                 export_onnx(checkpoint, onnx_path)
                 export_s = time.perf_counter() - started
-                paths, problems = default_paths(checkpoint, onnx_path, size, batches)
+                paths, problems, defaults = default_paths(checkpoint, onnx_path, size, batches)
             gen = torch.Generator().manual_seed(0)
             P = torch.from_numpy(scale_projection(KITTI_P, KITTI_SIZE, config.input_size)).float()
             inputs = {
@@ -242,12 +242,13 @@ def defaults_section(sizes: tuple[str, ...], batches: tuple[int, ...], rounds: i
                         continue
                     ms = 1000 * best[(path["name"], b)]
                     difference = float((path["run"](inputs[b]) - expected).abs().max())
-                    entry = {key: path[key] for key in ("name", "runtime", "precision", "default", "keeps_decisions")}
-                    entry.update(batch=b, ms=round(ms, 2), fps=round(1000 * b / ms, 2), max_abs_dp=difference,
+                    entry = {key: path[key] for key in ("name", "runtime", "precision", "keeps_decisions")}
+                    entry.update(default=b in path["default_at"], batch=b, ms=round(ms, 2), fps=round(1000 * b / ms, 2), max_abs_dp=difference,
                                  vs_fp32_eager=round(1000 * base_s / ms, 3) if base_s else None,
                                  note=path.get("note", ""), load=list(os.getloadavg()))  # fmt: skip
                     network["paths"].append(entry)
-                    row(group, path["name"], str(b), f"{ms:.1f} ms", f"{entry['fps']:.1f} fps",
+                    shown = f"default: {path['name']}" if entry["default"] else path["name"]
+                    row(group, shown, str(b), f"{ms:.1f} ms", f"{entry['fps']:.1f} fps",
                         f"{entry['vs_fp32_eager']:.2f}x", f"max abs dp {difference:.1e} {entry['note']}")  # fmt: skip
                 network["targets"][str(b)] = target(network["paths"], b)
             for path in paths:
@@ -255,7 +256,8 @@ def defaults_section(sizes: tuple[str, ...], batches: tuple[int, ...], rounds: i
                     problems[path["name"]] = path["failed"]
             for name, why in problems.items():
                 row(group, name, "", "", "", "", why)
-            network["default"] = {key: paths[0][key] for key in ("runtime", "precision", "why")}
+            network["default"] = {str(b): {"runtime": c.runtime, "precision": c.precision, "why": c.why}
+                                  for b, c in defaults.items()}  # fmt: skip
             networks.append(network)
             print(f"{group}: {json.dumps(network['targets'])}, {load()}", flush=True)
 

@@ -160,18 +160,22 @@ def precision(data: dict[str, Any]) -> str:
 
 
 def install(data: dict[str, Any]) -> str:
-    """What the `bevmod` command's OpenVINO dependency adds to a fresh virtual environment."""
+    """What the `bevmod` command's exported runtimes add to a fresh virtual environment (benchmarks/bench_install.py)."""
     base, full = data["without"], data["with"]
     lines = [
         row(["install", "size of the environment", "minutes"]),
         row(["---"] * 3),
-        row(["every bevmod package and the command, without OpenVINO", f"{base['mib']:,} MiB",
+        row(["torch, every bevmod package and the command, without ONNX Runtime and OpenVINO", f"{base['mib']:,} MiB",
              f"{base['seconds'] / 60:.1f}"]),
-        row(["then the command's dependency `bevmod-model[openvino]`", f"+{full['mib'] - base['mib']:,} MiB",
+        row(["then the command's dependency `bevmod-model[onnx,openvino]`", f"+{full['mib'] - base['mib']:,} MiB",
              f"+{(full['seconds'] - base['seconds']) / 60:.1f}"]),
     ]  # fmt: skip
-    added = ", ".join(f"{name} {size}" for name, size in data["added_packages"].items())
-    lines += ["", f"What it adds: {added}. {data['note']}"]
+    shown = {name: size for name, size in data["added_packages"].items() if size >= 0.5}
+    added = ", ".join(f"{name} {size:,.1f} MiB" for name, size in shown.items())
+    parts = data["base_parts_mib"]
+    of_base = f"torch {parts['torch']:,} MiB" + (f" and the CUDA libraries it pulls in {parts['nvidia']:,} MiB"
+                                                  if parts["nvidia"] else " (its CPU build)")  # fmt: skip
+    lines += ["", f"What it adds: {added} (and packages under 0.5 MiB). Of the environment without it: {of_base}."]
     return "\n".join(lines) + "\n\n" + stamp(data["version"], data["date"], data["machine"], data["command"])
 
 

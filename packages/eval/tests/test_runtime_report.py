@@ -12,7 +12,7 @@ from eval_inputs import QUICK
 
 from bevmod_eval import EvalConfig, evaluate, read_report
 from bevmod_model import load_checkpoint
-from bevmod_model.runtimes import choose_runtime
+from bevmod_model.runtimes import AUTO, choose_runtime, installed_runtimes
 
 pytestmark = pytest.mark.slow  # an evaluation, and an export where auto leaves torch
 
@@ -28,16 +28,17 @@ def test_the_report_names_the_runtime_auto_ran_and_scores_torch_fp32_beside_it(
     config = dataclasses.replace(QUICK, runtime="auto", precision="auto", compare_precisions=None)
     report = evaluate([trained_run], synthetic.labels, synthetic.flow, tmp_path / "report", config)
     ((name, result),) = report.checkpoints.items()
-    expected = choose_runtime("auto", "auto", torch.device("cpu"), load_checkpoint(trained_run).config)
-    assert (result.speed.runtime, result.speed.precision, result.speed.runtime_why) == (
-        expected.runtime,
-        expected.precision,
-        expected.why,
-    )
+    rule = choose_runtime("auto", "auto", torch.device("cpu"), load_checkpoint(trained_run).config)
+    expected = result.speed
+    if rule.runtime == AUTO:  # fp32 on a CPU: the fastest of the runtimes installed, timed at eval's batch
+        assert expected.runtime in installed_runtimes() and expected.precision == "fp32"
+        assert expected.runtime_why.startswith("auto: the fastest fp32 runtime at batch ")
+    else:
+        assert (expected.runtime, expected.precision, expected.runtime_why) == (rule.runtime, rule.precision, rule.why)
     scored, *beside = result.precisions
     assert (scored.runtime, scored.precision) == (expected.runtime, expected.precision)
     markdown = (tmp_path / "report" / "report.md").read_text()
-    assert f"ran in {expected.runtime} {expected.precision}: {expected.why}." in markdown
+    assert f"ran in {expected.runtime} {expected.precision}: {expected.runtime_why}." in markdown
     assert read_report(tmp_path / "report" / "report.json").checkpoints[name].speed == result.speed
     if expected.runtime != "torch":
         torch_fp32 = next(p for p in beside if (p.runtime, p.precision, p.flip_average) == ("torch", "fp32", False))
@@ -49,9 +50,9 @@ def test_the_report_names_the_runtime_auto_ran_and_scores_torch_fp32_beside_it(
 
 
 @pytest.mark.skipif(importlib.util.find_spec("openvino") is None, reason="openvino not installed")
-def test_on_a_cpu_without_bf16_auto_runs_openvino_fp32(monkeypatch):
+def test_on_a_cpu_without_bf16_auto_times_the_fp32_runtimes(monkeypatch):
     from bevmod_model import runtime
 
     monkeypatch.setattr(runtime, "cpu_has_bf16", lambda: False)
     choice = choose_runtime("auto", EvalConfig().precision, torch.device("cpu"))
-    assert (choice.runtime, choice.precision) == ("openvino", "fp32")
+    assert (choice.runtime, choice.precision) == (AUTO, "fp32") and "openvino" in choice.why

@@ -1,8 +1,10 @@
-"""`--runtime auto` (`choose_runtime`): which runtime and precision run on which hardware, and the export cache."""
+"""`--runtime auto` (`choose_runtime`, `fastest_fp32`): which runtime and precision run on which hardware, the
+timing of the fp32 runtimes and its cache, and the export cache."""
 
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -13,13 +15,25 @@ from bevmod_model import Checkpoint, Predictor, TrainingRecord, build_model
 from bevmod_model import runtime as runtime_module
 from bevmod_model import runtimes as runtimes_module
 from bevmod_model.config import VIEW_TRANSFORMS
-from bevmod_model.runtimes import INT8, RUNTIMES, cached_export, choose_runtime, export_cache
+from bevmod_model.runtimes import (
+    AUTO,
+    INT8,
+    RUNTIMES,
+    cached_export,
+    choose_runtime,
+    export_cache,
+    fastest_fp32,
+    installed_runtimes,
+    runtime_cache,
+)
 
 from .helpers import inputs, light_config
 
 CPU = torch.device("cpu")
 HAS_OPENVINO = all(importlib.util.find_spec(m) for m in ("onnx", "onnxscript", "openvino"))
 needs_openvino = pytest.mark.skipif(not HAS_OPENVINO, reason="openvino not installed (bevmod-model[openvino])")
+HAS_BOTH = HAS_OPENVINO and importlib.util.find_spec("onnxruntime") is not None
+needs_both = pytest.mark.skipif(not HAS_BOTH, reason="needs onnxruntime and openvino (bevmod-model[onnx,openvino])")
 
 
 def config_of(view: str):
@@ -37,26 +51,31 @@ def bf16_native(monkeypatch):
 
 
 @pytest.fixture
-def without_openvino(monkeypatch):
+def without_exported_runtimes(monkeypatch):
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "openvino" else real(name, *a))
+    hidden = ("openvino", "onnxruntime")
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name in hidden else real(name, *a))
 
 
 @needs_openvino
 @pytest.mark.parametrize("precision", ["auto", "fp32"])
-def test_fp32_on_a_cpu_without_bf16_runs_in_openvino(bf16_native, precision):
+def test_fp32_on_a_cpu_without_bf16_is_timed_among_the_installed_runtimes(bf16_native, precision):
     bf16_native(False)
+    assert installed_runtimes()[0] == "torch" and "openvino" in installed_runtimes()
     for view in VIEW_TRANSFORMS:
         choice = choose_runtime("auto", precision, CPU, config_of(view))
-        assert (choice.runtime, choice.precision) == ("openvino", "fp32")
-        assert choice.why.startswith("auto: ") and "f32" in choice.why
+        assert (choice.runtime, choice.precision) == (AUTO, "fp32")  # `Predictor` times them (`fastest_fp32`)
+        assert choice.why.startswith("auto: ") and all(r in choice.why for r in installed_runtimes())
 
 
-def test_without_openvino_auto_is_torch_fp32_and_says_which_extra_would_be_faster(bf16_native, without_openvino):
+def test_without_exported_runtimes_auto_is_torch_fp32_and_says_which_extra_would_be_faster(
+    bf16_native, without_exported_runtimes
+):
     bf16_native(False)
+    assert installed_runtimes() == ("torch",)
     choice = choose_runtime("auto", "auto", CPU, config_of("lift"))
     assert (choice.runtime, choice.precision) == ("torch", "fp32")
-    assert "not installed" in choice.why and "bevmod-model[openvino]" in choice.why
+    assert "installed" in choice.why and "bevmod-model[openvino]" in choice.why
 
 
 def test_a_cpu_with_bf16_keeps_torch_bf16_whose_geometry_stays_float32(bf16_native):
@@ -101,17 +120,70 @@ def checkpoint_of(view: str, seed: int = 0) -> Checkpoint:
 
 @pytest.mark.slow
 @needs_openvino
-def test_the_predictor_runs_what_auto_chose_with_torchs_probabilities(bf16_native, tmp_path, monkeypatch):
+def test_the_predictor_runs_the_runtime_it_timed_fastest_with_torchs_probabilities(bf16_native, tmp_path, monkeypatch):
     monkeypatch.setenv("BEVMOD_CACHE", str(tmp_path))
     bf16_native(False)
     checkpoint = checkpoint_of("lift")
     rgb, motion, P = inputs(checkpoint.config, batch=2)
     batch = {"rgb": rgb, "motion": motion, "P": P}
-    auto = Predictor(checkpoint, "cpu", "auto", runtime="auto")
-    assert (auto.runtime, auto.precision) == ("openvino", "fp32")
-    assert auto.runtime_choice.runtime == "openvino" and auto.runtime_choice.why
+    auto = Predictor(checkpoint, "cpu", "auto", runtime="auto", batch_size=2)
+    assert auto.runtime in installed_runtimes() and auto.precision == "fp32"
+    timed = auto.runtime_choice.why
+    assert "at batch 2" in timed and all(r in timed for r in installed_runtimes())
+    fps = {r: float(timed.split(f"{r} ")[-1].split(",")[0]) for r in installed_runtimes()}
+    assert max(fps, key=fps.__getitem__) == auto.runtime  # the fastest of those it timed
     expected = Predictor(checkpoint_of("lift"), "cpu", "fp32", runtime="torch").network(batch)
     assert (auto.network(batch) - expected).abs().max() < 1e-4
+
+
+@pytest.fixture
+def timings(monkeypatch):
+    """`fastest_fp32`'s timer replaced by given seconds per call; the runtimes it was asked to time, per call."""
+    asked: list[list[str]] = []
+
+    def set_to(seconds: dict[str, float]) -> list[list[str]]:
+        def timer(calls):
+            asked.append(list(calls))
+            return {name: seconds[name] for name in calls}
+
+        monkeypatch.setattr(runtimes_module, "seconds_per_call", timer)
+        return asked
+
+    return set_to
+
+
+@pytest.mark.slow
+@needs_both
+def test_the_fastest_runtime_is_kept_per_network_and_batch_and_timed_again_where_the_cache_is_cut_short(
+    tmp_path, monkeypatch, timings
+):
+    monkeypatch.setenv("BEVMOD_CACHE", str(tmp_path))
+    asked = timings({"torch": 0.03, "onnxruntime": 0.01, "openvino": 0.02})
+    checkpoint = checkpoint_of("learned")
+    choice, network = fastest_fp32(checkpoint, 1)
+    assert choice.runtime == "onnxruntime" and network is not None and network.runtime == "onnxruntime"
+    assert "onnxruntime 100.0, openvino 50.0, torch 33.3" in choice.why and "now" in choice.why
+    timings({"torch": 0.001, "onnxruntime": 0.01, "openvino": 0.02})  # would now choose torch, if it timed
+    again, network = fastest_fp32(checkpoint_of("learned", seed=1), 1)  # other weights, the same network
+    assert (again.runtime, network) == ("onnxruntime", None) and "earlier" in again.why
+    assert len(asked) == 1 and asked[0] == ["torch", "onnxruntime", "openvino"]
+    assert fastest_fp32(checkpoint, 16)[0].runtime == "torch" and len(asked) == 2  # another batch: timed
+    (kept,) = [p for p in runtime_cache().glob("*.json") if json.loads(p.read_text())["batch"] == 1]
+    kept.write_text('{"runtime": "onnx')  # cut short
+    assert fastest_fp32(checkpoint, 1)[0].runtime == "torch" and len(asked) == 3
+    assert not list(runtime_cache().glob("*.partial"))
+
+
+@pytest.mark.slow
+@needs_both
+def test_flip_averaging_times_the_frames_the_network_sees_and_no_cache_times_every_time(monkeypatch, timings):
+    monkeypatch.setenv("BEVMOD_CACHE", "")
+    asked = timings({"torch": 0.03, "onnxruntime": 0.02, "openvino": 0.01})
+    checkpoint = checkpoint_of("learned")
+    predictor = Predictor(checkpoint, "cpu", "fp32", runtime="auto", flip_average=True, batch_size=4)
+    assert predictor.runtime == "openvino" and "at batch 8" in predictor.runtime_choice.why
+    Predictor(checkpoint, "cpu", "fp32", runtime="auto", batch_size=4)
+    assert len(asked) == 2 and runtime_cache() is None
 
 
 @pytest.mark.slow

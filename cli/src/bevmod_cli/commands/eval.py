@@ -26,7 +26,8 @@ def eval_checkpoints(
         str,
         typer.Option(
             "--runtime",
-            help="auto (the fastest that keeps the decisions: OpenVINO fp32 on a CPU without bf16, torch elsewhere; "
+            help="auto (the fastest that keeps the decisions: on a CPU in fp32 the fastest runtime installed at "
+            "--batch-size, timed once per network and CPU; torch bf16 where bf16 is native, torch on CUDA; "
             "the report says which ran and why), torch, onnxruntime or openvino for the scored and timed network "
             "(the last two run each checkpoint exported to ONNX, kept in the export cache).",
         ),

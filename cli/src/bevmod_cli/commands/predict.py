@@ -29,7 +29,8 @@ def predict(
         str,
         typer.Option(
             "--runtime",
-            help="auto (the fastest that keeps the decisions: OpenVINO fp32 on a CPU without bf16, torch elsewhere), "
+            help="auto (the fastest that keeps the decisions: on a CPU in fp32 the fastest runtime installed, timed once "
+            "per network and CPU; torch bf16 where bf16 is native, torch on CUDA), "
             "torch, onnxruntime or openvino: the last two run the network exported to ONNX (--onnx, else an export "
             "kept in the export cache).",
         ),

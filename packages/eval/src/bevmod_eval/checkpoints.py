@@ -66,12 +66,14 @@ def open_checkpoint(
     calibration: Callable[[Checkpoint], Calibration] | None = None,
     flip_average: bool | None = None,
     flow_weights: str | None = None,
+    batch_size: int = 1,
 ) -> Evaluated:
     """Load a checkpoint onto ``device`` and refuse it where these inputs cannot be those it trained for.
 
     ``runtime`` other than "torch" exports the network to a temporary ONNX file for that runtime
     (`bevmod_model.runtimes`); the predictor's other steps stay the same. ``calibration`` gives the batches
-    that precision int8 quantizes the network on. ``flip_average`` None: as the checkpoint chose.
+    that precision int8 quantizes the network on. ``flip_average`` None: as the checkpoint chose. ``batch_size``:
+    the frames per call that runtime auto times the runtimes at.
     """
     checkpoint = load_checkpoint(path, map_location="cpu")
     record = checkpoint.record
@@ -109,7 +111,15 @@ def open_checkpoint(
     )
     batches = calibration(checkpoint) if precision == INT8 and calibration is not None else None
     predictor = Predictor(
-        checkpoint, device, precision, flow_function, threshold, runtime, calibration=batches, flip_average=flip_average
+        checkpoint,
+        device,
+        precision,
+        flow_function,
+        threshold,
+        runtime,
+        calibration=batches,
+        flip_average=flip_average,
+        batch_size=batch_size,
     )
     if predictor.flip_average:
         notes.append(f"flip averaged ({flip_source(record, flip_average)}): each frame and its mirror image through "

@@ -174,6 +174,7 @@ def evaluate(
                 calibration,
                 config.flip_average,
                 flow_weights=config.flow_weights,
+                batch_size=config.batch_size,
             )
             for p in checkpoints
         ]

@@ -21,8 +21,9 @@ network exported to ONNX and run by ``onnxruntime`` or ``openvino``
 (`bevmod_model.runtimes`; ``exported`` names a file `bevmod export` made from
 this checkpoint, else it is exported once into the export cache; ``openvino``
 at precision ``int8`` quantizes it on the ``calibration`` batches); ``auto``
-takes the fastest that keeps the decisions (`bevmod_model.runtimes.choose_runtime`),
-and ``runtime_choice`` says which ran and why. Every other step stays the
+takes the fastest that keeps the decisions (`bevmod_model.runtimes.choose_runtime`; in fp32
+on a CPU the fastest installed at ``batch_size`` frames per call, timed once,
+`bevmod_model.runtimes.fastest_fp32`), and ``runtime_choice`` says which ran and why. Every other step stays the
 same, so the runtime changes the network's arithmetic only.
 """
 
@@ -42,7 +43,7 @@ from bevmod_model.inputs import network_inputs
 from bevmod_model.ipm import warp_to_bev
 from bevmod_model.mirror import check_mirrorable, flip_averaged, mirrored_inputs
 from bevmod_model.runtime import choose_device, inference, memory_format
-from bevmod_model.runtimes import Calibration, Network, RuntimeChoice, choose_runtime, open_network
+from bevmod_model.runtimes import AUTO, Calibration, Network, RuntimeChoice, choose_runtime, fastest_fp32, open_network
 
 FlowFunction = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (previous RGB, RGB) -> (h, w, 2) flow
 
@@ -78,6 +79,7 @@ class Predictor:
         exported: str | Path | None = None,
         calibration: Calibration | None = None,
         flip_average: bool | None = None,
+        batch_size: int = 1,
     ):
         record = checkpoint.record
         self.flip_average = record.flip_average if flip_average is None else flip_average
@@ -89,6 +91,10 @@ class Predictor:
         self.flow = flow
         self.threshold = record.threshold_for(self.flip_average) if threshold is None else threshold
         self.runtime_choice: RuntimeChoice = choose_runtime(runtime, precision, self.device, checkpoint.config)
+        opened: Network | None = None
+        if self.runtime_choice.runtime == AUTO:  # timed: what the network sees per call, twice the frames if mirrored
+            frames = batch_size * (2 if self.flip_average else 1)
+            self.runtime_choice, opened = fastest_fp32(checkpoint, frames, exported)
         self.runtime, self.precision = self.runtime_choice.runtime, self.runtime_choice.precision
         self.net: Network  # (rgb, motion, P) -> logits: the torch module, or the export in another runtime
         self.memory_format = memory_format(self.device, bf16=self.precision == "bf16")
@@ -96,7 +102,9 @@ class Predictor:
             net = checkpoint.model.to(self.device)
             self.net = net.to(memory_format=self.memory_format).eval()  # type: ignore[call-overload]
         else:
-            self.net = open_network(checkpoint, self.runtime, self.precision, self.device, exported, calibration)
+            self.net = opened or open_network(
+                checkpoint, self.runtime, self.precision, self.device, exported, calibration
+            )
 
     @property
     def needs_previous(self) -> bool:

@@ -13,26 +13,32 @@ themselves. Inputs and outputs are torch tensors, so `bevmod_model.Predictor`
 keeps the one path (flow, inputs, sigmoid, IPM, threshold) for every runtime.
 The runtimes use as many threads as torch does, so that timings compare.
 
-``auto`` (`choose_runtime`) takes the fastest of them that keeps the decisions: OpenVINO fp32 on a CPU in fp32
-where OpenVINO is installed, torch everywhere else (the rule and what measured it: `choose_runtime`). A network
-that `auto` (or ``exported=None``) puts in another runtime is exported once per checkpoint and kept in the export
-cache (`cached_export`), so that a second `bevmod eval` or `bevmod predict` of it starts at once.
+``auto`` (`choose_runtime`) takes the fastest of them that keeps the decisions: in fp32 on a CPU, the fastest of
+the runtimes installed for this network at the batch it runs at, timed once on this CPU and remembered
+(`fastest_fp32`); torch elsewhere (the rule and what measured it: `choose_runtime`). A network that `auto` (or
+``exported=None``) puts in another runtime is exported once per checkpoint and kept in the export cache
+(`cached_export`), so that a second `bevmod eval` or `bevmod predict` of it starts at once.
 
 onnxruntime, openvino and nncf are optional: ``pip install 'bevmod-model[onnx]'``,
 ``'bevmod-model[openvino]'`` or ``'bevmod-model[int8]'``; without them, asking
-for one is one line naming the extra (the `bevmod` command installs openvino).
+for one is one line naming the extra (the `bevmod` command installs onnxruntime and openvino).
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
+import importlib.metadata
 import importlib.util
 import json
 import logging
 import os
+import platform
 import tempfile
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,7 +60,7 @@ from bevmod_model.export import (
     require,
     weights_digest,
 )
-from bevmod_model.runtime import cpu_has_bf16, resolve_precision
+from bevmod_model.runtime import cpu_has_bf16, inference, memory_format, resolve_precision
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
 AUTO = "auto"  # `choose_runtime`'s rule
@@ -126,9 +132,10 @@ def choose_runtime(
     - bf16 (``auto`` on a CPU or GPU with native bf16, or asked for): torch, bf16 autocast + channels-last, which
       keeps the view transforms' geometry in float32. OpenVINO's bf16 computes that geometry in bf16 too (refused
       for ipm and lift, `GEOMETRIC_VIEWS`) and was never scored against fp32 on held-out drives for the others.
-    - fp32 on a CPU: OpenVINO fp32 where it is installed, else torch. OpenVINO fp32 computes every layer in f32
-      (decisions as torch's, within float rounding) and was the fastest fp32 path for every variant, size and
-      batch measured on AVX2 cores; ONNX Runtime was slower than OpenVINO everywhere and than torch in some.
+    - fp32 on a CPU: runtime ``auto``, to be timed (`fastest_fp32`, which `Predictor` calls): every runtime
+      computes every layer in f32, so the decisions are torch's within float rounding, and none is fastest
+      everywhere (on AVX2 cores OpenVINO led for most networks, ONNX Runtime for some at batch 1, torch for one
+      at batch 16). Torch alone where no exported runtime is installed.
     """
     if runtime != AUTO:
         return RuntimeChoice(runtime, runtime_precision(runtime, precision, device, config), f"--runtime {runtime}")
@@ -141,10 +148,131 @@ def choose_runtime(
     if resolved == "bf16":
         why = "bf16 is native on this CPU" if precision == AUTO else "bf16 was asked for"
         return RuntimeChoice("torch", "bf16", f"auto: {why}, and torch's autocast keeps the geometry in float32")
-    if importlib.util.find_spec("openvino") is None or importlib.util.find_spec("onnxscript") is None:
-        why = "auto: OpenVINO, the fastest fp32 path on a CPU, is not installed (pip install 'bevmod-model[openvino]')"
+    candidates = installed_runtimes()
+    if candidates == ("torch",):
+        why = "auto: no exported runtime is installed, which are faster on a CPU (pip install 'bevmod-model[openvino]')"
         return RuntimeChoice("torch", "fp32", why)
-    return RuntimeChoice("openvino", "fp32", "auto: the fastest fp32 path on a CPU (docs/speed.md), every layer in f32")
+    return RuntimeChoice(AUTO, "fp32", f"auto: the fastest of {', '.join(candidates)} in fp32, timed on this CPU")
+
+
+def installed_runtimes() -> tuple[str, ...]:
+    """The runtimes that can run a network here in fp32: torch, and those installed with the ONNX exporter."""
+    exporter = all(importlib.util.find_spec(m) is not None for m in ("onnx", "onnxscript"))
+    return tuple(r for r in RUNTIMES if r == "torch" or (exporter and importlib.util.find_spec(r) is not None))
+
+
+def fastest_fp32(
+    checkpoint: Checkpoint, batch: int, exported: str | Path | None = None
+) -> tuple[RuntimeChoice, Network | None]:
+    """The fastest fp32 runtime installed for ``checkpoint``'s network at ``batch`` frames per call on this CPU.
+
+    Each runtime is timed once, in turns, on random inputs (seconds for the tiny networks, about a minute at the
+    paper's size and batch 16), and the winner is kept in the cache (`runtime_cache`) under what the time depends
+    on: the network's configuration (not its weights), the batch, the CPU, the threads and the runtimes'
+    versions. ``BEVMOD_CACHE=`` (empty) or deleting the file times it again. Returns the choice and, when it was
+    timed now, the winner's network in an exported runtime (None: the caller opens it).
+    """
+    candidates = installed_runtimes()
+    key = _choice_key(checkpoint.config, batch, candidates)
+    folder = runtime_cache()
+    known = _read_choice(folder / f"{key}.json", candidates) if folder else None
+    if known is not None:
+        return RuntimeChoice(known["runtime"], "fp32", _timed_why(known["fps"], batch, cached=True)), None
+    logging.getLogger(__name__).warning(
+        "timing %s once for this network at batch %d on this CPU, to run the fastest", ", ".join(candidates), batch
+    )
+    rgb, motion, P = example_inputs(checkpoint.config, batch)
+    layout = memory_format(torch.device("cpu"), bf16=False)
+    module = checkpoint.model.to(memory_format=layout).eval()  # type: ignore[call-overload]
+    rgb_torch = rgb.contiguous(memory_format=layout)
+    motion_torch = None if motion is None else motion.contiguous(memory_format=layout)
+
+    def run_torch() -> Tensor:
+        with inference(torch.device("cpu"), "fp32"):
+            return module(rgb_torch, motion_torch, P)
+
+    calls: dict[str, Callable[[], Tensor]] = {"torch": run_torch}
+    networks: dict[str, Network] = {}
+    with onnx_file(checkpoint, exported) as path:
+        for runtime in candidates[1:]:
+            networks[runtime] = open_exported(checkpoint, path, runtime, "fp32", torch.device("cpu"))
+            calls[runtime] = functools.partial(networks[runtime], rgb, motion, P)
+        seconds = seconds_per_call(calls)
+    fps = {runtime: round(batch / s, 2) for runtime, s in seconds.items()}
+    fastest = max(fps, key=fps.__getitem__)
+    if folder is not None:
+        _write_choice(folder / f"{key}.json", {"runtime": fastest, "fps": fps, "batch": batch, "key": key})
+    return RuntimeChoice(fastest, "fp32", _timed_why(fps, batch, cached=False)), networks.get(fastest)
+
+
+def seconds_per_call(
+    calls: Mapping[str, Callable[[], object]], rounds: int = 2, budget_s: float = 0.3
+) -> dict[str, float]:
+    """Each call's best seconds over ``rounds`` taken in turns (one warm-up call each first), each round calling
+    it for ``budget_s`` or at least once: others' work on a shared CPU only ever adds, so the best is kept."""
+    for call in calls.values():
+        call()
+    best = dict.fromkeys(calls, float("inf"))
+    for _ in range(rounds):
+        for name, call in calls.items():
+            started = time.perf_counter()
+            while True:
+                began = time.perf_counter()
+                call()
+                ended = time.perf_counter()
+                best[name] = min(best[name], ended - began)
+                if ended - started >= budget_s:
+                    break
+    return best
+
+
+def _timed_why(fps: dict[str, float], batch: int, cached: bool) -> str:
+    figures = ", ".join(f"{runtime} {f:.1f}" for runtime, f in sorted(fps.items(), key=lambda item: -item[1]))
+    when = "timed on this CPU earlier (the runtime cache)" if cached else "timed on this CPU now"
+    return f"auto: the fastest fp32 runtime at batch {batch}, {when}: frames/s {figures}"
+
+
+def _choice_key(config: ModelConfig, batch: int, candidates: tuple[str, ...]) -> str:
+    versions: dict[str, str | None] = {}
+    for name in candidates:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = None
+    return hashlib.sha256(
+        json.dumps([config.to_dict(), batch, cpu_identity(), torch.get_num_threads(), versions, __version__],
+                   default=str).encode()
+    ).hexdigest()[:32]  # fmt: skip
+
+
+def cpu_identity() -> str:
+    """The CPU's model name and flags (Linux's /proc/cpuinfo), what a runtime's speed depends on."""
+    info = Path("/proc/cpuinfo")
+    if not info.is_file():
+        return platform.processor() or platform.machine()
+    lines = info.read_text().splitlines()
+    wanted = [next((line for line in lines if line.startswith(field)), "") for field in ("model name", "flags")]
+    return " | ".join(line.split(":", 1)[-1].strip() for line in wanted)
+
+
+def _read_choice(path: Path, candidates: tuple[str, ...]) -> dict[str, Any] | None:
+    try:
+        known = json.loads(path.read_text())
+        if known["runtime"] in candidates and isinstance(known["fps"], dict):
+            return known
+    except (OSError, ValueError, KeyError, TypeError):  # absent, cut short or foreign: timed again
+        pass
+    return None
+
+
+def _write_choice(path: Path, choice: dict[str, Any]) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        partial = path.with_suffix(f".{os.getpid()}.partial")
+        partial.write_text(json.dumps(choice, indent=1) + "\n")
+        os.replace(partial, path)
+    except OSError:  # an unwritable cache is no reason to fail: it is timed again next time
+        pass
 
 
 def open_network(
@@ -168,34 +296,61 @@ def open_network(
                 "--precision int8 needs calibration frames to quantize the network on",
                 hint="bevmod eval takes them from the checkpoint's training drives",
             )
+    with onnx_file(checkpoint, exported) as path:
+        return open_exported(checkpoint, path, runtime, precision, device, calibration)
 
-    def make(path: Path) -> Network:
-        if runtime == "onnxruntime":
-            return OnnxRuntimeNetwork(path, precision, device)
-        geometry = checkpoint.config.view_transform in GEOMETRIC_VIEWS
-        return OpenVinoNetwork(path, precision, device, calibration, keep_f32=geometry)
 
+def open_exported(
+    checkpoint: Checkpoint,
+    path: Path,
+    runtime: str,
+    precision: str,
+    device: torch.device,
+    calibration: Calibration | None = None,
+) -> Network:
+    """The ONNX file ``path`` of ``checkpoint`` in ``runtime`` at ``precision``."""
+    if runtime == "onnxruntime":
+        return OnnxRuntimeNetwork(path, precision, device)
+    geometry = checkpoint.config.view_transform in GEOMETRIC_VIEWS
+    return OpenVinoNetwork(path, precision, device, calibration, keep_f32=geometry)
+
+
+@contextmanager
+def onnx_file(checkpoint: Checkpoint, exported: str | Path | None = None) -> Iterator[Path]:
+    """``checkpoint``'s network as an ONNX file while the context lasts: ``exported`` (a file `bevmod export`
+    made, refused if it is another checkpoint's), else the export cache's, else a temporary file."""
     if exported is not None:
         check_export(exported, checkpoint)
-        return make(Path(exported))
+        yield Path(exported)
+        return
     cached = cached_export(checkpoint)
     if cached is not None:
-        return make(cached)
+        yield cached
+        return
     with tempfile.TemporaryDirectory(prefix="bevmod-export-") as folder:
         path = Path(folder) / "model.onnx"
         export_onnx(checkpoint, path)
-        return make(path)
+        yield path
 
 
 def export_cache() -> Path | None:
     """The folder of `cached_export`: ``$BEVMOD_CACHE/exports``, else ``$XDG_CACHE_HOME/bevmod/exports`` or
     ``~/.cache/bevmod/exports``; ``BEVMOD_CACHE`` empty turns the cache off (None)."""
+    return _cache_folder("exports")
+
+
+def runtime_cache() -> Path | None:
+    """The folder of `fastest_fp32`'s choices, beside the export cache (``runtimes``); None where that is off."""
+    return _cache_folder("runtimes")
+
+
+def _cache_folder(name: str) -> Path | None:
     root = os.environ.get("BEVMOD_CACHE")
     if root == "":
         return None
     if root is None:
         root = os.path.join(os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "bevmod")
-    return Path(root) / "exports"
+    return Path(root) / name
 
 
 def cached_export(checkpoint: Checkpoint) -> Path | None:
