@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import functools
 import os
-import platform
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -20,6 +18,7 @@ import torch
 from bevmod_core.labels import LabelsReader
 from bevmod_eval.schema import ModelSpeed, PipelineSpeed
 from bevmod_model import Predictor
+from bevmod_model.runtime import cpu_model
 
 
 def device_info(device: torch.device) -> dict[str, Any]:
@@ -31,16 +30,6 @@ def device_info(device: torch.device) -> dict[str, Any]:
         info["cpu_count"] = os.cpu_count()
         info["name"] = f"CPU {cpu_model()} ({os.cpu_count()} cores, {torch.get_num_threads()} torch threads)"
     return info
-
-
-def cpu_model() -> str:
-    """The processor's model name (Linux's /proc/cpuinfo), else what the platform module knows."""
-    cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
 
 
 def synchronize(device: torch.device) -> None:

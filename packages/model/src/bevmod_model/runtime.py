@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import platform
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -36,17 +37,26 @@ def choose_device(name: str = "auto") -> torch.device:
 
 
 @functools.cache
+def cpu_info(field: str) -> str:
+    """The value of ``field`` ("model name", "flags", ...) in Linux's /proc/cpuinfo, for its first CPU; "" where
+    there is no such file or field."""
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith(field):
+                return line.split(":", 1)[1].strip()
+    return ""
+
+
+def cpu_model() -> str:
+    """The processor's model name (Linux's /proc/cpuinfo), else what the platform module knows."""
+    return cpu_info("model name") or platform.processor() or platform.machine()
+
+
+@functools.cache
 def cpu_has_bf16() -> bool:
     """Whether this CPU computes bfloat16 natively (AMX tiles or AVX512-BF16), from Linux's /proc/cpuinfo."""
-    cpuinfo = Path("/proc/cpuinfo")
-    if not cpuinfo.is_file():
-        return False
-    flags = set()
-    for line in cpuinfo.read_text().splitlines():
-        if line.startswith("flags"):
-            flags.update(line.split(":", 1)[1].split())
-            break
-    return bool(flags & {"amx_bf16", "avx512_bf16"})
+    return bool(set(cpu_info("flags").split()) & {"amx_bf16", "avx512_bf16"})
 
 
 def resolve_precision(name: str, device: torch.device) -> str:

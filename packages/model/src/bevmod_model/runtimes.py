@@ -26,6 +26,7 @@ for one is one line naming the extra (the `bevmod` command installs onnxruntime 
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 import hashlib
@@ -34,7 +35,6 @@ import importlib.util
 import json
 import logging
 import os
-import platform
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -47,6 +47,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from bevmod_core.atomic import atomic_path
 from bevmod_core.errors import BevmodError, ConfigError
 from bevmod_model import __version__
 from bevmod_model.checkpoint import Checkpoint
@@ -60,7 +61,7 @@ from bevmod_model.export import (
     require,
     weights_digest,
 )
-from bevmod_model.runtime import cpu_has_bf16, inference, memory_format, resolve_precision
+from bevmod_model.runtime import cpu_has_bf16, cpu_info, cpu_model, inference, memory_format, resolve_precision
 
 RUNTIMES = ("torch", "onnxruntime", "openvino")
 AUTO = "auto"  # `choose_runtime`'s rule
@@ -240,19 +241,10 @@ def _choice_key(config: ModelConfig, batch: int, candidates: tuple[str, ...]) ->
         except importlib.metadata.PackageNotFoundError:
             versions[name] = None
     return hashlib.sha256(
-        json.dumps([config.to_dict(), batch, cpu_identity(), torch.get_num_threads(), versions, __version__],
+        json.dumps([config.to_dict(), batch, cpu_model(), cpu_info("flags"), torch.get_num_threads(), versions,
+                    __version__],
                    default=str).encode()
     ).hexdigest()[:32]  # fmt: skip
-
-
-def cpu_identity() -> str:
-    """The CPU's model name and flags (Linux's /proc/cpuinfo), what a runtime's speed depends on."""
-    info = Path("/proc/cpuinfo")
-    if not info.is_file():
-        return platform.processor() or platform.machine()
-    lines = info.read_text().splitlines()
-    wanted = [next((line for line in lines if line.startswith(field)), "") for field in ("model name", "flags")]
-    return " | ".join(line.split(":", 1)[-1].strip() for line in wanted)
 
 
 def _read_choice(path: Path, candidates: tuple[str, ...]) -> dict[str, Any] | None:
@@ -266,13 +258,9 @@ def _read_choice(path: Path, candidates: tuple[str, ...]) -> dict[str, Any] | No
 
 
 def _write_choice(path: Path, choice: dict[str, Any]) -> None:
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        partial = path.with_suffix(f".{os.getpid()}.partial")
+    # An unwritable cache is no reason to fail: the runtimes are timed again next time.
+    with contextlib.suppress(BevmodError, OSError), atomic_path(path) as partial:
         partial.write_text(json.dumps(choice, indent=1) + "\n")
-        os.replace(partial, path)
-    except OSError:  # an unwritable cache is no reason to fail: it is timed again next time
-        pass
 
 
 def open_network(
