@@ -20,7 +20,7 @@
    decisions, so it is never a default). `depth` is `lift`'s network at
    inference (its depth loss is training's), so it is timed once and listed
    as both. Each figure is the best of ``--rounds`` rounds taken in turns,
-   each the best of ``--passes`` passes at batch 1 and of one above, after a
+   each the best of ``--passes`` passes (of one where a pass takes over half a second), after a
    warm-up (others' work on a shared machine only ever adds, and comes and
    goes within a round); the largest probability difference from fp32 eager
    is beside it. For each network and batch the JSON says whether the
@@ -91,21 +91,24 @@ def row(*cells: str) -> None:
     print(" | ".join(ROWS[-1]), flush=True)
 
 
-def best_seconds(run: Callable[[], object], passes: int, device: torch.device) -> float:
-    """Best of ``passes`` after one warm-up pass (others' work on a shared CPU only ever adds), synchronised."""
+LONG_PASS_S = 0.5
 
-    def synchronised() -> None:
+
+def best_seconds(run: Callable[[], object], passes: int, device: torch.device) -> float:
+    """Best of ``passes`` after one warm-up pass (others' work on a shared CPU only ever adds), synchronised; of one
+    where a pass takes over `LONG_PASS_S` (the runtime's threads waking are then a small part of it)."""
+
+    def synchronised() -> float:
+        start = time.perf_counter()
         run()
         if device.type == "cuda":
             torch.cuda.synchronize(device)
+        return time.perf_counter() - start
 
-    synchronised()
-    times = []
-    for _ in range(passes):
-        start = time.perf_counter()
-        synchronised()
-        times.append(time.perf_counter() - start)
-    return min(times)
+    warm_up = synchronised()
+    if warm_up > LONG_PASS_S:
+        passes = 1
+    return min(synchronised() for _ in range(passes))
 
 
 # ---------------------------------------------------------------------------- 0. the default path of every variant
@@ -180,7 +183,7 @@ def time_paths(
     paths: list[dict[str, Any]], inputs: dict[int, dict[str, torch.Tensor]], rounds: int, passes: int
 ) -> dict[tuple[str, int], float]:
     """Seconds per batch of each path at each of its batches: the best over ``rounds`` taken in turns, each the best
-    of ``passes`` at batch 1 and of one pass above (others' work on a shared CPU only ever adds, and comes and goes
+    of ``passes`` (`best_seconds`; others' work on a shared CPU only ever adds, and comes and goes
     faster than a round); failures noted."""
     seconds: dict[tuple[str, int], list[float]] = {}
     for _ in range(rounds):
@@ -190,7 +193,7 @@ def time_paths(
                     continue
                 try:
                     once = functools.partial(path["run"], inputs[b])
-                    seconds.setdefault((path["name"], b), []).append(best_seconds(once, passes if b == 1 else 1, CPU))
+                    seconds.setdefault((path["name"], b), []).append(best_seconds(once, passes, CPU))
                 except Exception as exc:  # a runtime's own error: report it and go on
                     path["failed"] = f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0][:160]}"
                     traceback.print_exc(limit=2)
@@ -372,7 +375,7 @@ def network_section(
                     continue
                 try:
                     once = functools.partial(run, inputs[b])
-                    seconds.setdefault((name, b), []).append(best_seconds(once, passes if b == 1 else 1, device))
+                    seconds.setdefault((name, b), []).append(best_seconds(once, passes, device))
                 except Exception as exc:  # torch.compile without a compiler, say: report it and go on
                     failed[name] = f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0][:160]}"
                     traceback.print_exc(limit=2)
@@ -543,7 +546,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a smoke run: the tiny networks, batch 1 and 2, one round")
     parser.add_argument("--rounds", type=int, default=3, help="rounds taken in turns; medians are compared")
-    parser.add_argument("--passes", type=int, default=3, help="timed passes per round at batch 1 (the best is kept)")
+    parser.add_argument(
+        "--passes", type=int, default=3, help="timed passes per round (one over 0.5 s a pass); the best is kept"
+    )
     parser.add_argument("--sizes", nargs="+", default=["tiny", "paper"], help="presets whose sizes section 0 times")
     parser.add_argument("--network", action="store_true", help="also section 1 (NCHW, bf16 alone, torch.compile)")
     parser.add_argument("--no-compile", action="store_true", help="section 1 without torch.compile")

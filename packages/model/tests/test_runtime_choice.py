@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import types
 from pathlib import Path
 
 import pytest
@@ -25,6 +26,7 @@ from bevmod_model.runtimes import (
     fastest_fp32,
     installed_runtimes,
     runtime_cache,
+    seconds_per_call,
 )
 
 from .helpers import inputs, light_config
@@ -134,6 +136,28 @@ def test_the_predictor_runs_the_runtime_it_timed_fastest_with_torchs_probabiliti
     assert max(fps, key=fps.__getitem__) == auto.runtime  # the fastest of those it timed
     expected = Predictor(checkpoint_of("lift"), "cpu", "fp32", runtime="torch").network(batch)
     assert (auto.network(batch) - expected).abs().max() < 1e-4
+
+
+def test_the_timer_takes_each_runtime_in_turns_and_keeps_its_best_steady_call(monkeypatch):
+    clock = [0.0]
+    monkeypatch.setattr(runtimes_module, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    ran: list[str] = []
+
+    def runtime(name: str, seconds: float, after_another: float = 0.0):
+        def call() -> None:
+            # The first call after another runtime's pays for that runtime's threads, still spinning.
+            clock[0] += seconds + (after_another if ran and ran[-1] != name else 0.0)
+            ran.append(name)
+
+        return call
+
+    # "slow" is over the budget per call: one call a block, which counts.
+    short, slow = runtime("short", 2**-6, after_another=2**-4), runtime("slow", 2**-1)  # binary: exact sums
+    best = seconds_per_call({"short": short, "slow": slow}, rounds=3, budget_s=2**-3)
+    assert best == {"short": 2**-6, "slow": 2**-1}
+    blocks = [name for i, name in enumerate(ran) if i == 0 or ran[i - 1] != name]
+    assert blocks == ["short", "slow"] * 4  # one warm-up call each, then three rounds in turns
+    assert ran.count("slow") == 4 and ran.count("short") == 1 + 3 * (1 + 8)  # 8 steady calls fill the budget
 
 
 @pytest.fixture

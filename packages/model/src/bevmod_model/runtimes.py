@@ -167,7 +167,7 @@ def fastest_fp32(
 ) -> tuple[RuntimeChoice, Network | None]:
     """The fastest fp32 runtime installed for ``checkpoint``'s network at ``batch`` frames per call on this CPU.
 
-    Each runtime is timed once, in turns, on random inputs (seconds for the tiny networks, about a minute at the
+    Each runtime is timed once, in turns, on random inputs (seconds for the tiny networks, a minute or two at the
     paper's size and batch 16), and the winner is kept in the cache (`runtime_cache`) under what the time depends
     on: the network's configuration (not its weights), the batch, the CPU, the threads and the runtimes'
     versions. ``BEVMOD_CACHE=`` (empty) or deleting the file times it again. Returns the choice and, when it was
@@ -207,24 +207,30 @@ def fastest_fp32(
 
 
 def seconds_per_call(
-    calls: Mapping[str, Callable[[], object]], rounds: int = 2, budget_s: float = 0.3
+    calls: Mapping[str, Callable[[], object]], rounds: int = 4, budget_s: float = 0.25
 ) -> dict[str, float]:
-    """Each call's best seconds over ``rounds`` taken in turns (one warm-up call each first), each round calling
-    it for ``budget_s`` or at least once: others' work on a shared CPU only ever adds, so the best is kept."""
+    """Each call's best seconds over ``rounds`` blocks taken in turns. Others' work on a shared CPU only ever adds,
+    and comes and goes in phases of about a second, so the best is kept and the turns spread each call over the
+    phases. A block's first call pays for the previous runtime's threads, still spinning on the same cores: where
+    it takes under ``budget_s``, the calls after it are timed for ``budget_s`` instead."""
     for call in calls.values():
         call()
     best = dict.fromkeys(calls, float("inf"))
     for _ in range(rounds):
         for name, call in calls.items():
-            started = time.perf_counter()
-            while True:
-                began = time.perf_counter()
-                call()
-                ended = time.perf_counter()
-                best[name] = min(best[name], ended - began)
-                if ended - started >= budget_s:
-                    break
+            durations = [_seconds(call)]
+            if durations[0] < budget_s:
+                started, durations = time.perf_counter(), []
+                while not durations or time.perf_counter() - started < budget_s:
+                    durations.append(_seconds(call))
+            best[name] = min(best[name], *durations)
     return best
+
+
+def _seconds(call: Callable[[], object]) -> float:
+    began = time.perf_counter()
+    call()
+    return time.perf_counter() - began
 
 
 def _timed_why(fps: dict[str, float], batch: int, cached: bool) -> str:
