@@ -82,7 +82,29 @@ def inference_table(data: dict[str, Any]) -> str:
     ]
     if notes or not_run:
         text += ["", *[f"- {line}" for line in [*notes, *not_run]]]
-    return "\n".join(text)
+    return "\n".join([*text, "", target_summary(data["defaults"])])
+
+
+def target_summary(networks: list[dict[str, Any]]) -> str:
+    """How many rows the default is within 90 % of the fastest path that keeps the decisions, against one fp32
+    runtime taken everywhere."""
+    rows = [(n, batch, goal) for n in networks for batch, goal in n["targets"].items()]
+    within = sum(goal["within_10_percent"] for _, _, goal in rows)
+    fastest = sum(goal["default"] == goal["fastest_keeping_decisions"] for _, _, goal in rows)
+    n, batch, least = min(rows, key=lambda r: r[2]["default_share_of_fastest"])
+    always = []
+    for runtime, _, name in (c for c in COLUMNS if c[1] == "fp32"):
+        count = 0
+        for network, b, goal in rows:
+            entry = next((p for p in network["paths"] if str(p["batch"]) == b and p["name"] == f"{runtime} fp32"), None)
+            count += entry is not None and entry["fps"] >= 0.9 * goal["fastest_keeping_decisions_fps"]
+        always.append(f"{name} {count}")
+    return (
+        f"The default is within 90 % of the fastest path that keeps the decisions in {within} of the {len(rows)} "
+        f"rows (the least {100 * least['default_share_of_fastest']:.0f} %, `{n['size']}` "
+        f"{', '.join(f'`{v}`' for v in n['variants'])} at batch {batch}) and the fastest of them in {fastest}; one "
+        f"runtime taken everywhere would be within 90 % in: {', '.join(always)}."
+    )
 
 
 def flow_table(flow: dict[str, Any]) -> str:
